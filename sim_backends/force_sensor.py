@@ -135,11 +135,15 @@ class _SampleChain:
         self.next_due_s = self.next_sample_s - tolerance_s  # the comparison physics_step makes
         self.latest = Wrench(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def sample(self, t_s: float) -> list[float]:
-        """One output sample as [t_s, fx, ..., tz], with the tare offset already removed.
-
-        The list belongs to the precomputed block: copy it (as ``Wrench`` does) before the next sample.
-        """
+    def physics_step(self, t_s: float, on_grid: bool = True) -> None:
+        """Take a sample into ``latest`` if one is due at ``t_s``; with ``on_grid=False``, take one now
+        and leave the sample grid alone (configure and tare do that)."""
+        if on_grid:
+            if t_s < self.next_due_s:
+                return
+            taken = self.samples_taken = self.samples_taken + 1
+            next_s = self.next_sample_s = self.t0_s + (taken + 1) * self.period_s
+            self.next_due_s = next_s - self.tolerance_s
         row = self.block_row
         if row >= _BLOCK:
             self.refill()
@@ -165,15 +169,7 @@ class _SampleChain:
                 self.count("saturated")
                 raw = limit if raw > 0 else -limit
             values[i + 1] = _floor(raw / res + 0.5) * res - offset[i]
-        return values
-
-    def physics_step(self, t_s: float) -> None:
-        if t_s < self.next_due_s:
-            return
-        taken = self.samples_taken = self.samples_taken + 1
-        next_s = self.next_sample_s = self.t0_s + (taken + 1) * self.period_s
-        self.next_due_s = next_s - self.tolerance_s
-        self.latest = _new_wrench(Wrench, self.sample(t_s))
+        self.latest = _new_wrench(Wrench, values)  # a copy: the row belongs to the block
 
 
 class SimForceSensor(ForceSensor):
@@ -250,7 +246,7 @@ class SimForceSensor(ForceSensor):
 
     # -- ForceSensor ----------------------------------------------------------------------------
     def _on_configure(self) -> None:
-        self._chain.latest = _new_wrench(Wrench, self._chain.sample(self.world.time_s))
+        self._chain.physics_step(self.world.time_s, on_grid=False)
 
     def _read_wrench(self) -> Wrench:
         return self._chain.latest
@@ -263,12 +259,15 @@ class SimForceSensor(ForceSensor):
         total = [0.0] * 6
         states = [stage[5] for ch in chain.channels for stage in ch.stages]
         saved = [z[:] for z in states]
+        latest = chain.latest  # tare samples are not readings
         for _ in range(samples):
             for z, state in zip(states, saved):
                 z[:] = state  # every tare sample sees the same filter state
-            total = [a + b for a, b in zip(total, chain.sample(0.0)[1:])]
+            chain.physics_step(0.0, on_grid=False)
+            total = [a + b for a, b in zip(total, chain.latest[1:])]
         for z, state in zip(states, saved):
             z[:] = state
+        chain.latest = latest
         chain.offset = [v / samples for v in total]
         chain.block_row = _BLOCK
         return Wrench(self.world.time_s, *chain.offset)

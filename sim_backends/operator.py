@@ -10,6 +10,7 @@ handle's start, where the arm is at rest.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -27,6 +28,20 @@ class CosineForce(BaseModel):
     def force_n(self, t_s: float) -> float:
         return self.mean_n - self.amplitude_n * math.cos(self.frequency_rad_s * t_s)
 
+    def as_function(self) -> Callable[[float], float]:
+        """``force_n`` as a plain function of ``t_s``, the same arithmetic on the same values.
+
+        For the per-physics-step path: every attribute access on a pydantic model goes through its
+        ``__getattr__`` hook, which costs more than the whole formula.
+        """
+        mean, amplitude, w = self.mean_n, self.amplitude_n, self.frequency_rad_s
+        cos = math.cos
+
+        def force_n(t_s: float) -> float:
+            return mean - amplitude * cos(w * t_s)
+
+        return force_n
+
 
 class OperatorConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -39,18 +54,19 @@ class OperatorConfig(BaseModel):
 
 
 class Operator:
-    __slots__ = ("_m", "_c", "_k", "_profile", "hand_force_n")
+    __slots__ = ("_m", "_c", "_k", "_profile", "_muscle_force_n", "hand_force_n")
 
     def __init__(self, config: OperatorConfig) -> None:
         self._m = config.mass_kg
         self._c = config.damping_ns_per_m
         self._k = config.stiffness_n_per_m
         self._profile = config.force
+        self._muscle_force_n = config.force.as_function()
         self.hand_force_n = 0.0
 
     def step(self, t_s: float, position_m: float, velocity_m_s: float, acceleration_m_s2: float) -> float:
         """The hand force at ``t_s`` given the handle's kinematics."""
-        force = self.hand_force_n = self._profile.force_n(t_s) - (
+        force = self.hand_force_n = self._muscle_force_n(t_s) - (
             self._m * acceleration_m_s2 + self._c * velocity_m_s + self._k * position_m
         )
         return force

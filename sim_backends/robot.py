@@ -56,6 +56,9 @@ class SimRobot(Robot):
         self._plants = [self._make_plant(axis, dt) for axis in self.axis_names]
         self._body = self.world.add_robot(name, self.axis_names, self._plants)
         self._limits = tuple(self.effort_limits)
+        self._n_axes = len(self._plants)
+        self._single_plant = self._plants[0] if self._n_axes == 1 else None  # the paper's simulation: one axis
+        self._latched = self._body.efforts  # the world reads the efforts from this list; updated in place
 
     @classmethod
     def effort_limit(cls, config: SimRobotConfig) -> float:
@@ -72,10 +75,10 @@ class SimRobot(Robot):
         self._body.efforts[:] = [0.0] * len(self._plants)
 
     def _read_state(self) -> RobotState:
-        plants = self._plants
-        if len(plants) == 1:  # the paper's simulation: skip the comprehensions
-            p = plants[0]
+        p = self._single_plant
+        if p is not None:  # one axis: skip the comprehensions
             return _new_tuple(RobotState, (self.world.now_s, (p.position_m,), (p.velocity_m_s,)))
+        plants = self._plants
         return _new_tuple(RobotState, (
             self.world.now_s,
             tuple([p.position_m for p in plants]),
@@ -83,18 +86,18 @@ class SimRobot(Robot):
         ))
 
     def _write_command(self, command: RobotCommand) -> None:
-        efforts = command.efforts
-        limits = self._limits
-        if len(efforts) != len(limits):
+        efforts = command[1]  # RobotCommand is (timestamp_s, efforts): indexing costs less than the field name
+        n = self._n_axes
+        if len(efforts) != n:
             raise CommandError(
-                f"{self.name}: command has {len(efforts)} efforts, the robot has {len(self._plants)} axes {self.axis_names}"
+                f"{self.name}: command has {len(efforts)} efforts, the robot has {n} axes {self.axis_names}"
             )
-        latched = self._body.efforts
-        if len(limits) == 1:  # one axis (the paper's simulation): the loops below, unrolled
+        latched = self._latched
+        if n == 1:  # one axis (the paper's simulation): the loops below, unrolled
             effort = efforts[0]
             if not _isfinite(effort):
                 raise CommandError(f"{self.name}: effort for axis {self.axis_names[0]!r} is {effort}, not finite")
-            limit = limits[0]
+            limit = self._limits[0]
             if effort > limit or effort < -limit:
                 self.count("effort_saturated")
                 effort = limit if effort > 0 else -limit
@@ -103,7 +106,7 @@ class SimRobot(Robot):
         for i, effort in enumerate(efforts):  # refuse the whole command before any of it takes effect
             if not _isfinite(effort):
                 raise CommandError(f"{self.name}: effort for axis {self.axis_names[i]!r} is {effort}, not finite")
-        for i, (effort, limit) in enumerate(zip(efforts, limits)):
+        for i, (effort, limit) in enumerate(zip(efforts, self._limits)):
             if effort > limit or effort < -limit:
                 self.count("effort_saturated")
                 effort = limit if effort > 0 else -limit

@@ -88,15 +88,15 @@ class Controller:
                               self._master_pids, self._slave_pids))
         self._switched_slave_index = self._slave_index[0]
         self._switched_wrench_index = self._wrench_index[0]
+        self._single_axis = len(axes) == len(master_axes) == len(slave_axes) == 1
+        self._master_pid, self._slave_pid = self._master_pids[0], self._slave_pids[0]
         self.last_row: list[float] = []
 
     def update(self, t_s: float, master: RobotState, slave: RobotState, master_wrench: Wrench,
                slave_wrench: Wrench, heart: TrackedPosition | None) -> tuple[RobotCommand, RobotCommand]:
-        # The typed values are tuples: unpacking them costs less than their named fields, and this
-        # runs every cycle.
-        _, positions_m, velocities_m = master
-        _, positions_s, velocities_s = slave
-        heart_m = heart[1][0] if heart is not None else _NAN
+        positions_m, velocities_m = master.positions_m, master.velocities_m_s
+        positions_s, velocities_s = slave.positions_m, slave.velocities_m_s
+        heart_m = heart.positions_m[0] if heart is not None else _NAN
         switched = self.switched
         # contact detection on the switched axis
         x_slave = positions_s[self._switched_slave_index]
@@ -108,6 +108,19 @@ class Controller:
             switched.update_ramp(heart_m - x_slave)
 
         row: list[float] = [t_s, 1.0 if switched.in_contact else 0.0, switched.blend_weight, heart_m]
+        if self._single_axis:  # the loop below for one axis on one-axis robots, without the effort lists
+            i_w = self._switched_wrench_index
+            f_h = master_wrench[i_w]
+            f_e = -slave_wrench[i_w]
+            xr_m, xr_s = switched.step(f_h, f_e)
+            x_m = positions_m[0]
+            e_m = xr_m - x_m
+            e_s = xr_s - x_slave
+            u_m = self._master_pid.step(e_m)
+            u_s = self._slave_pid.step(e_s)
+            row += (x_m, xr_m, e_m, velocities_m[0], u_m, x_slave, xr_s, e_s, velocities_s[0], u_s, f_h, f_e)
+            self.last_row = row
+            return _new_tuple(RobotCommand, (t_s, (u_m,))), _new_tuple(RobotCommand, (t_s, (u_s,)))
         master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
         for channel, i_m, i_s, i_w, pid_m, pid_s in self._plan:
             f_h = master_wrench[i_w]

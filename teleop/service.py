@@ -15,6 +15,7 @@ and shut down in reverse order, and the telemetry is flushed, whatever ended the
 
 from __future__ import annotations
 
+import gc
 import signal
 import threading
 import time
@@ -117,6 +118,11 @@ class Service:
         record = writer.append if writer is not None else None
         progress_every = max(1, cycles // 200)
         result = RunResult(0, 0.0, 0.0, telemetry_path=telemetry_path)
+        # The loop makes no reference cycles (everything it allocates is freed by reference
+        # counting), so the cyclic collector's passes over the heap would be pure overhead and
+        # jitter in it: paused for the run, restored after.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
         start = time.perf_counter()
         deadline = start
         k = 0
@@ -158,6 +164,8 @@ class Service:
             result.stopped_by = f"{type(exc).__name__}: {exc}"
             raise
         finally:
+            if gc_was_enabled:
+                gc.enable()
             result.cycles = k  # cycles completed: a stop or an error leaves cycle k unrun
             result.sim_time_s = result.cycles * period
             result.wall_s = time.perf_counter() - start

@@ -5,12 +5,12 @@ row per recorded cycle, comma-separated, floats at full precision, ``NaN`` for m
 PlotJuggler ("Load CSV", time column ``time_s``), pandas/polars, MATLAB and spreadsheets read it
 as is. The columns are listed in the README.
 
-Speed and safety: the control loop only appends each row's values to one flat list. Every
-``block_rows`` rows the block is packed into doubles (``struct``, the cheapest conversion of
-Python floats there is; the loop pays for it) and handed to a writer thread, which views the bytes
-as an array, formats it with polars (its CSV writer runs in native code without holding the GIL,
-so formatting overlaps the loop on the second core) and flushes the file. A crash therefore loses
-at most the block being filled.
+Speed and safety: the control loop packs each row's values as doubles into a preallocated buffer
+(``struct``, the cheapest conversion of Python floats there is, and the row's float objects can be
+freed at once). Every ``block_rows`` rows the buffer is handed to a writer thread, which views it as
+an array, formats it with polars (its CSV writer runs in native code without holding the GIL, so
+formatting overlaps the loop on the second core) and flushes the file. A crash therefore loses at
+most the block being filled.
 """
 
 from __future__ import annotations
@@ -31,10 +31,12 @@ class TelemetryWriter:
         self.block_rows = block_rows
         self.rows_written = 0
         self._width = len(self.columns)
-        self._values: list[float] = []  # the rows gathered so far, end to end
-        self._block_values = block_rows * self._width
-        self._pack_block = struct.Struct(f"{self._block_values}d").pack
-        self._queue: queue.Queue[tuple[int, bytes] | None] = queue.Queue(maxsize=64)
+        self._pack_row = struct.Struct(f"{self._width}d").pack_into
+        self._row_bytes = 8 * self._width
+        self._block_bytes = block_rows * self._row_bytes
+        self._buffer = bytearray(self._block_bytes)  # the block being filled, row after row
+        self._filled = 0  # bytes of it filled
+        self._queue: queue.Queue[tuple[int, bytearray] | None] = queue.Queue(maxsize=64)
         self._file = open(self.path, "wb")
         self._file.write((",".join(self.columns) + "\n").encode())
         self._file.flush()
@@ -44,23 +46,27 @@ class TelemetryWriter:
 
     def append(self, row: list[float] | tuple[float, ...]) -> None:
         """Record ``row``, one value per column (the values are copied: ``row`` may be reused)."""
-        if len(row) != self._width:
-            raise ValueError(f"telemetry row has {len(row)} values for {self._width} columns")
-        values = self._values
-        values += row
-        if len(values) >= self._block_values:
+        filled = self._filled
+        try:
+            self._pack_row(self._buffer, filled, *row)
+        except struct.error as exc:
+            raise ValueError(f"telemetry row of {len(row)} values for {self._width} columns: {exc}") from exc
+        filled += self._row_bytes
+        self._filled = filled
+        if filled >= self._block_bytes:
             self.flush()
 
     def flush(self) -> None:
         """Hand the rows gathered so far to the writer thread."""
         if self._error is not None:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
-        values = self._values
-        if values:
-            self._values = []
-            n = len(values)
-            data = self._pack_block(*values) if n == self._block_values else struct.pack(f"{n}d", *values)
-            self._queue.put((n // self._width, data))
+        filled = self._filled
+        if filled:
+            block = self._buffer
+            del block[filled:]  # the rows of a partial block only
+            self._buffer = bytearray(self._block_bytes)
+            self._filled = 0
+            self._queue.put((filled // self._row_bytes, block))
 
     def close(self) -> None:
         """Write everything still buffered and close the file. Safe to call twice."""
@@ -80,7 +86,7 @@ class TelemetryWriter:
                 return
             rows, data = item
             try:
-                block = np.frombuffer(data, dtype=float).reshape(rows, self._width)
+                block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
                 frame = pl.DataFrame(block, schema=self.columns, orient="row")
                 frame.write_csv(self._file, include_header=False, float_precision=None, null_value="NaN")
                 self._file.flush()
