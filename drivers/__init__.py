@@ -13,7 +13,7 @@ from drivers.errors import (
     DeviceStateError,
     MissingResourceError,
 )
-from drivers.interfaces import ForceSensor, MotionTracker, Robot, Simulator
+from drivers.interfaces import Firmware, ForceSensor, MotionTracker, Robot, Simulator
 from drivers.registry import BackendSpec, available_backends, create_device, register_backend
 from drivers.types import RobotCommand, RobotState, TrackedPosition, Wrench
 
@@ -26,6 +26,7 @@ __all__ = [
     "DeviceState",
     "DeviceStateError",
     "Fault",
+    "Firmware",
     "ForceSensor",
     "Health",
     "MissingResourceError",

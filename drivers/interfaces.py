@@ -120,3 +120,20 @@ class Simulator(Device):
 
     @abstractmethod
     def _step(self, dt_s: float) -> None: ...
+
+
+class Firmware(Device):
+    """The nodes on the far side of CAN buses, run in this process (simulated firmware).
+
+    Real nodes run by themselves; these run only when ``poll()`` is called. The service calls it
+    where real firmware would act on its own: after the SYNC (the nodes publish) and after the
+    commands (the nodes apply them), so that a lockstep run stays deterministic.
+    """
+
+    def poll(self) -> None:
+        if self._state is not _ACTIVE:
+            self._require("poll", _ACTIVE)
+        self._poll()
+
+    @abstractmethod
+    def _poll(self) -> None: ...

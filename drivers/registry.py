@@ -24,10 +24,10 @@ from pydantic import BaseModel
 
 from drivers.device import Device
 from drivers.errors import BackendNotFoundError
-from drivers.interfaces import ForceSensor, MotionTracker, Robot, Simulator
+from drivers.interfaces import Firmware, ForceSensor, MotionTracker, Robot, Simulator
 
 ENTRY_POINT_GROUP = "teleop.backends"
-INTERFACES: tuple[type[Device], ...] = (Simulator, Robot, ForceSensor, MotionTracker)
+INTERFACES: tuple[type[Device], ...] = (Simulator, Robot, ForceSensor, MotionTracker, Firmware)
 
 
 @dataclass(frozen=True)

@@ -46,18 +46,19 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Literal
 
 import can
+from pydantic import BaseModel, ConfigDict, Field
 
-from drivers import DeviceState, ForceSensor, MotionTracker, Robot, RobotCommand
+from drivers import DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, RobotCommand
 from drivers.can import catalog
 from drivers.can.bus import BusConfig, CanPort
 from drivers.can.e2e import CounterSource, E2EChecker, RxStatus
 from drivers.can.link import NODE_STATES
-from drivers.can.protocol import DecodedFrame, FrameSpec, Protocol, default_protocol
+from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSpec, Protocol, default_protocol
 from drivers.device import Device
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, MissingResourceError
 
 NodeHandler = Callable[[DecodedFrame], None]
 
@@ -364,3 +365,79 @@ class SimFirmware:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# ------------------------------------------------------------------------------------------------
+class FirmwareNodeConfig(BaseModel):
+    """One node: which simulated device it puts on which bus, at which node id."""
+
+    model_config = ConfigDict(extra="forbid")
+    device: str = Field(description="a simulated device, by name, in resources['simulated_devices']")
+    bus: str = Field(description="a bus, by name, in resources['bus_configs']")
+    node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX)
+    profile: Literal["phantom", "quanser"] | None = Field(None, description="robots: the command profile; null: from the robot")
+    heartbeat_period_s: float = Field(0.1, gt=0.0)
+    command_timeout_s: float | None = Field(None, gt=0.0, description="robots: the firmware's command watchdog")
+
+
+class SimFirmwareConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    nodes: list[FirmwareNodeConfig] = Field(min_length=1)
+
+
+class SimFirmwareBackend(Firmware):
+    """Backend ``sim.can_firmware``: a ``SimFirmware`` as a device the service can own.
+
+    The service builds it for the devices of a configuration that sit on a virtual bus with a
+    ``simulated:`` section; ``configure`` brings the simulated devices behind the nodes to ACTIVE,
+    ``poll`` runs every node once, ``shutdown`` takes the nodes off the buses and shuts the devices down.
+    """
+
+    Config = SimFirmwareConfig
+
+    def __init__(self, name: str, config: SimFirmwareConfig, resources: dict[str, Any]) -> None:
+        super().__init__(name)
+        self.config = config
+        devices = resources.get("simulated_devices")
+        buses = resources.get("bus_configs")
+        if devices is None or buses is None:
+            raise MissingResourceError(f"{name}: needs resources 'simulated_devices' and 'bus_configs'")
+        self.firmware = SimFirmware()
+        for node in config.nodes:
+            if node.device not in devices:
+                raise MissingResourceError(f"{name}: node {node.node_id} runs device {node.device!r}, which was not built")
+            if node.bus not in buses:
+                raise MissingResourceError(f"{name}: node {node.node_id} is on bus {node.bus!r}, which is not declared")
+            device, bus = devices[node.device], buses[node.bus]
+            common: dict[str, Any] = {"heartbeat_period_s": node.heartbeat_period_s}
+            if isinstance(device, Robot):
+                self.firmware.add_robot(device, bus, node.node_id, profile=node.profile,
+                                        command_timeout_s=node.command_timeout_s, **common)
+            elif isinstance(device, ForceSensor):
+                self.firmware.add_force_sensor(device, bus, node.node_id, **common)
+            elif isinstance(device, MotionTracker):
+                self.firmware.add_tracker(device, bus, node.node_id, **common)
+            else:
+                raise TypeError(f"{name}: device {node.device!r} is a {type(device).__name__}; a node runs a robot, "
+                                "a force sensor or a motion tracker")
+
+    @property
+    def nodes(self) -> list[SimNode]:
+        return self.firmware.nodes
+
+    def health(self) -> Health:
+        """The nodes' counters as ``<device>.<counter>`` (what each node received, rejected, sent)."""
+        base = super().health()
+        counters = dict(base.counters)
+        for node in self.firmware.nodes:
+            counters.update({f"{node.device.name}.{k}": v for k, v in sorted(node.counters.items())})
+        return Health(base.device, base.state, base.faults, counters)
+
+    def _on_configure(self) -> None:
+        self.firmware.start()
+
+    def _poll(self) -> None:
+        self.firmware.poll()
+
+    def _on_shutdown(self) -> None:
+        self.firmware.close()

@@ -33,7 +33,7 @@ import zlib
 from typing import Any, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from scipy import signal
 
 from drivers import ForceSensor, Wrench
@@ -65,6 +65,13 @@ class ForceSensorConfig(BaseModel):
         if any(v <= 0.0 for v in value):
             raise ValueError("every axis must be > 0")
         return value
+
+    @model_validator(mode="after")
+    def _filter_below_nyquist(self) -> ForceSensorConfig:
+        if self.filter_cutoff_hz is not None and self.filter_cutoff_hz >= self.sample_rate_hz / 2:
+            raise ValueError(f"filter_cutoff_hz ({self.filter_cutoff_hz:g} Hz) must be below half of sample_rate_hz "
+                             f"({self.sample_rate_hz / 2:g} Hz): a digital filter cannot cut off above Nyquist")
+        return self
 
 
 class JR3Config(ForceSensorConfig):

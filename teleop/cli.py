@@ -37,7 +37,13 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check a configuration; exit 2 with every issue if it is invalid")
     p.add_argument("config", type=Path)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    _backend_option(p)
     p.set_defaults(handler=cmd_validate)
+
+    p = sub.add_parser("bus-load", help="worst-case utilization of every CAN bus of a configuration, per frame")
+    p.add_argument("config", type=Path)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    p.set_defaults(handler=cmd_bus_load)
 
     p = sub.add_parser("run", help="run the controller with the configured devices")
     p.add_argument("config", type=Path)
@@ -47,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true")
+    _backend_option(p)
     p.set_defaults(handler=cmd_run)
 
     p = sub.add_parser("report", help="recompute the metrics and plots of a recorded run")
@@ -66,37 +73,71 @@ def cmd_devices(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load(config: Path, overrides: list[str]) -> Any:
+def _backend_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", choices=["sim"], default=None,
+                        help="sim: every device on its simulated: backend, in-process, no bus (same parameters)")
+
+
+def _load(config: Path, overrides: list[str], simulate: bool = False) -> Any:
     from teleop.config import ConfigError, load_config
 
     try:
-        return load_config(config, overrides)
+        loaded = load_config(config, overrides, simulate=simulate)
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return None
+    for warning in loaded.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    return loaded
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    loaded = _load(args.config, args.overrides)
+    loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
     if loaded is None:
         return EXIT_INVALID_CONFIG
     run = loaded.run
     print(f"{args.config}: valid ({run.name}: {len(run.devices)} devices, {run.controller.rate_hz:g} Hz, {run.duration_s:g} s)")
+    for name, load in loaded.bus_loads.items():
+        print(f"  bus {name}: worst-case utilization {100 * load.utilization:.1f}%")
+    return EXIT_OK
+
+
+def cmd_bus_load(args: argparse.Namespace) -> int:
+    """Print the tables even when the load makes the configuration invalid: they say why."""
+    from teleop.config import ConfigError, load_config
+
+    try:
+        loaded = load_config(args.config, args.overrides)
+        loads, problems = loaded.bus_loads, None
+    except ConfigError as exc:
+        loads, problems = exc.bus_loads, exc
+    if problems is not None and not loads:
+        print(str(problems), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    if not loads:
+        print(f"{args.config}: no device is on a CAN bus")
+    for load in loads.values():
+        print(load.table())
+    if loads:
+        print("(worst-case bit stuffing; drivers/can/busload.py gives the frame-length formulas)")
+    if problems is not None:
+        print(str(problems), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    loaded = _load(args.config, overrides)
+    loaded = _load(args.config, overrides, simulate=args.backend == "sim")
     if loaded is None:
         return EXIT_INVALID_CONFIG
     from teleop.service import Service
 
     run = loaded.run
-    out = args.out if args.out is not None else Path("runs") / run.name
+    out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.resolved.yaml").write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
-    service = Service(loaded)
+    service = Service(loaded, output_dir=out)
     progress = None if args.no_progress else _progress_bar(run.name)
     try:
         service.build()
@@ -106,6 +147,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_RUNTIME
     finally:
+        _write_health(service, out / "health.json")
         service.shutdown()
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
@@ -115,6 +157,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"stopped early by {result.stopped_by}", file=sys.stderr)
         return EXIT_SIGNAL.get(result.stopped_by, EXIT_RUNTIME)
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _write_health(service: Any, path: Path) -> None:
+    """Every built device's state, faults and counters (CAN frames lost, stale, rejected, ...)."""
+    try:
+        health = service.health()
+    except Exception as exc:  # noqa: BLE001 - a failed build leaves devices half made; say so, do not mask the error
+        health = {}
+        print(f"health report incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
+    report = {
+        name: {
+            "state": h.state.value,
+            "faults": [{"kind": f.kind, "message": f.message, "timestamp_s": f.timestamp_s} for f in h.faults],
+            "counters": dict(sorted(h.counters.items())),
+        }
+        for name, h in health.items()
+    }
+    path.write_text(json.dumps(report, indent=2) + "\n")
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -10,16 +10,23 @@ and the rule it broke; ``ConfigError`` carries them all.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from drivers.can.bus import BusConfig
+from drivers.can.busload import BusLoad, bus_loads
+from drivers.can.link import CanDeviceConfig
 from drivers.errors import BackendNotFoundError
 from drivers.registry import get_backend
 from teleop.impedance import Impedance, derive
+
+
+#: a bus above this worst-case utilization validates with a warning; above 1.0 it is refused
+BUS_LOAD_WARNING = 0.70
 
 
 class Strict(BaseModel):
@@ -114,10 +121,17 @@ class TelemetryConfig(Strict):
 
 
 class BackendSection(BaseModel):
-    """``backend: NAME`` plus that backend's own keys, checked in the second pass."""
+    """``backend: NAME`` plus that backend's own keys, checked in the second pass.
+
+    A device on a CAN bus may carry ``simulated:``, the in-process simulated device it stands for
+    (a section of its own, with the same interface). On a virtual bus a simulated firmware node
+    runs that device behind the bus; ``teleop run --backend sim`` runs it instead of the bus device;
+    on a real bus it is not used otherwise.
+    """
 
     model_config = ConfigDict(extra="allow")
     backend: str
+    simulated: BackendSection | None = None
 
     def params(self) -> dict[str, Any]:
         return dict(self.model_extra or {})
@@ -130,6 +144,8 @@ class RunConfig(Strict):
     seed: int = 0
     clock: Literal["lockstep", "wall"] = "lockstep"
     world: BackendSection | None = None
+    #: CAN buses the devices share, by name (a device's ``bus:`` names one, or holds its own)
+    buses: dict[str, BusConfig] = Field(default_factory=dict)
     devices: dict[str, BackendSection]
     controller: ControllerConfig
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
@@ -145,9 +161,12 @@ class ConfigIssue:
 
 
 class ConfigError(ValueError):
-    def __init__(self, issues: list[ConfigIssue], source: str = "configuration") -> None:
+    def __init__(self, issues: list[ConfigIssue], source: str = "configuration",
+                 bus_loads: dict[str, BusLoad] | None = None) -> None:
         self.issues = issues
         self.source = source
+        #: the bus loads, if they were computed (``teleop bus-load`` prints them for an invalid config too)
+        self.bus_loads = bus_loads or {}
         super().__init__(f"{source} is invalid:\n" + "\n".join(f"  {issue}" for issue in issues))
 
 
@@ -159,6 +178,17 @@ class LoadedConfig:
     world: BaseModel | None
     devices: dict[str, BaseModel]
     raw: dict[str, Any]  # the resolved mapping (after --set), as saved next to a run's results
+    #: each device's ``simulated:`` section, parsed by its backend's model
+    simulated: dict[str, BaseModel] = field(default_factory=dict)
+    #: worst-case utilization of each CAN bus at the control rate (``drivers.can.busload``)
+    bus_loads: dict[str, BusLoad] = field(default_factory=dict)
+    #: what is valid but worth a look (a bus loaded above ``BUS_LOAD_WARNING``)
+    warnings: tuple[str, ...] = ()
+
+    def on_virtual_bus(self, device: str) -> bool:
+        """Whether ``device`` talks over a python-can virtual bus (so a simulated node must answer it)."""
+        bus = bus_of(self.devices[device], self.run.buses)
+        return bus is not None and bus.interface == "virtual"
 
 
 def _issues_from(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> list[ConfigIssue]:
@@ -193,8 +223,12 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
     return out
 
 
-def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None = None) -> LoadedConfig:
-    """Read, override and validate a run configuration; raise ``ConfigError`` listing every issue."""
+def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None = None, *,
+                simulate: bool = False) -> LoadedConfig:
+    """Read, override and validate a run configuration; raise ``ConfigError`` listing every issue.
+
+    ``simulate``: after the overrides, put every device on its ``simulated:`` backend (``as_simulation``).
+    """
     name = str(source) if not isinstance(source, dict) else "configuration"
     if isinstance(source, dict):
         raw = source
@@ -206,6 +240,8 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     if not isinstance(raw, dict):
         raise ConfigError([ConfigIssue("<root>", "the file must hold a mapping")], name)
     raw = apply_overrides(raw, overrides or [])
+    if simulate:
+        raw = as_simulation(raw)
     try:
         run = RunConfig.model_validate(raw)
     except ValidationError as exc:
@@ -213,19 +249,115 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
 
     issues: list[ConfigIssue] = []
     world = _validate_section("world", run.world, issues) if run.world else None
-    devices = {}
+    devices, simulated = {}, {}
     for dev_name, section in run.devices.items():
         parsed = _validate_section(f"devices.{dev_name}", section, issues)
         if parsed is not None:
             devices[dev_name] = parsed
+        if section.simulated is not None:
+            parsed_sim = _validate_section(f"devices.{dev_name}.simulated", section.simulated, issues)
+            if parsed_sim is not None:
+                simulated[dev_name] = parsed_sim
+            issues += _check_simulated(dev_name, section)
     issues += _check_roles(run)
+    issues += _check_buses(run, devices)
+    loads: dict[str, BusLoad] = {}
+    warnings: list[str] = []
     if not issues:
         from teleop.stability import check_rates  # late import: stability needs the parsed devices
 
-        issues += check_rates(run, world, devices)
+        issues += check_rates(run, world, devices, simulated)
+        loads = _bus_loads(run, devices)
+        issues += _check_bus_loads(loads, set(run.buses), warnings)
     if issues:
-        raise ConfigError(issues, name)
-    return LoadedConfig(run, world, devices, raw)
+        raise ConfigError(issues, name, loads)
+    return LoadedConfig(run, world, devices, raw, simulated, loads, tuple(warnings))
+
+
+def bus_of(device_config: BaseModel, buses: dict[str, BusConfig]) -> BusConfig | None:
+    """The bus a device is on (its own, or the named one), or None for a device not on a CAN bus."""
+    bus = getattr(device_config, "bus", None) if isinstance(device_config, CanDeviceConfig) else None
+    if isinstance(bus, str):
+        return buses.get(bus)
+    return bus
+
+
+def as_simulation(raw: dict[str, Any]) -> dict[str, Any]:
+    """``raw`` with every device on its ``simulated:`` backend and no buses (``teleop run --backend sim``).
+
+    Same device parameters, same controller; only the transport goes. A device on a bus without a
+    ``simulated:`` section cannot be replaced, and is reported as a ``ConfigError``.
+    """
+    out = copy.deepcopy(raw)
+    issues = []
+    devices = out.get("devices")
+    if isinstance(devices, dict):
+        for name, section in devices.items():
+            if not isinstance(section, dict):
+                continue
+            if isinstance(section.get("simulated"), dict):
+                devices[name] = section["simulated"]
+            elif "bus" in section:
+                issues.append(ConfigIssue(f"devices.{name}", "is on a bus and has no simulated: section, so --backend sim "
+                                                             "cannot replace it"))
+    if issues:
+        raise ConfigError(issues, "--backend sim")
+    out.pop("buses", None)
+    return out
+
+
+def _check_simulated(dev_name: str, section: BackendSection) -> list[ConfigIssue]:
+    path = f"devices.{dev_name}.simulated"
+    assert section.simulated is not None
+    if section.simulated.simulated is not None:
+        return [ConfigIssue(f"{path}.simulated", "a simulated device stands for itself: no simulated: inside simulated:")]
+    try:
+        wanted, actual = get_backend(section.backend).interface, get_backend(section.simulated.backend).interface
+    except BackendNotFoundError:
+        return []  # already reported at .backend
+    if wanted != actual:
+        return [ConfigIssue(f"{path}.backend", f"is a {actual}; it stands for device {dev_name!r}, a {wanted}")]
+    return []
+
+
+def _check_buses(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+    issues = []
+    for dev_name, config in devices.items():
+        if not isinstance(config, CanDeviceConfig):
+            continue
+        if isinstance(config.bus, str) and config.bus not in run.buses:
+            declared = ", ".join(run.buses) or "none"
+            issues.append(ConfigIssue(f"devices.{dev_name}.bus", f"names bus {config.bus!r}, which is not under buses: ({declared})"))
+            continue
+        bus = bus_of(config, run.buses)
+        if bus is not None and bus.interface == "virtual" and run.devices[dev_name].simulated is None:
+            issues.append(ConfigIssue(
+                f"devices.{dev_name}", "is on a virtual bus, where only a simulated node can answer it: add a simulated: "
+                                       "section (the simulated device the node runs)"))
+    return issues
+
+
+def _bus_loads(run: RunConfig, devices: dict[str, BaseModel]) -> dict[str, BusLoad]:
+    on_bus = {name: config for name, config in devices.items() if isinstance(config, CanDeviceConfig)}
+    if not on_bus:
+        return {}
+    used = {config.bus for config in on_bus.values() if isinstance(config.bus, str)}
+    return bus_loads(on_bus, {name: bus for name, bus in run.buses.items() if name in used}, run.controller.rate_hz)
+
+
+def _check_bus_loads(loads: dict[str, BusLoad], declared: set[str], warnings: list[str]) -> list[ConfigIssue]:
+    issues = []
+    for bus_name, load in loads.items():
+        path = f"buses.{bus_name}" if bus_name in declared else f"devices.{bus_name}"  # else a device's own bus
+        summary = (f"worst-case utilization {100 * load.utilization:.1f}% ({load.frames_per_s:g} frames/s, "
+                   f"{load.bits_per_s / 1e6:.3g} Mbit/s); `teleop bus-load` prints it per frame")
+        if load.utilization > 1.0:
+            issues.append(ConfigIssue(path, f"is overloaded: {summary}. Lower controller.rate_hz, raise the "
+                                                           "bit rates, use CAN FD or spread the devices over more buses"))
+        elif load.utilization > BUS_LOAD_WARNING:
+            warnings.append(f"{path}: {summary}, above {100 * BUS_LOAD_WARNING:.0f}%: little room for "
+                            "retransmissions and other traffic")
+    return issues
 
 
 def _validate_section(path: str, section: BackendSection, issues: list[ConfigIssue]) -> BaseModel | None:

@@ -24,7 +24,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers import Device, ForceSensor, MotionTracker, Robot, Simulator, create_device
+from pydantic import BaseModel
+
+from drivers import Device, DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, Simulator, create_device
+from drivers.can.bus import BusConfig, CanPort
+from drivers.can.link import CanDeviceConfig
+from drivers.can.master import CanMaster
+from drivers.can.proxies import CanRobotConfig
 from teleop.config import LoadedConfig
 from teleop.controller import Controller
 from teleop.telemetry import TelemetryWriter
@@ -42,25 +48,43 @@ class RunResult:
 
 
 class Service:
-    def __init__(self, loaded: LoadedConfig) -> None:
+    def __init__(self, loaded: LoadedConfig, output_dir: Path | None = None) -> None:
         self.loaded = loaded
         self.run_config = loaded.run
+        self.output_dir = output_dir  # where relative CAN record files go
         self.world: Simulator | None = None
+        self.firmware: Firmware | None = None
+        self.ports: dict[str, CanPort] = {}
+        self.can_master: CanMaster | None = None
         self.devices: dict[str, Device] = {}
+        self._on_can = False
         self._stop_reason: str | None = None
 
     # -- composition --------------------------------------------------------------------------
     def build(self) -> None:
-        run = self.run_config
+        run, loaded = self.run_config, self.loaded
         resources: dict[str, Any] = {"seed": run.seed}
-        if run.world is not None:
-            world = create_device(run.world.backend, "world", self.loaded.world, resources)  # type: ignore[arg-type]
+        behind_virtual_bus = [name for name in run.devices if loaded.on_virtual_bus(name)]
+        in_process = [name for name, config in loaded.devices.items() if not isinstance(config, CanDeviceConfig)]
+        # A hardware configuration may carry a world for `--backend sim`; it is built only when some
+        # device is simulated in this process.
+        if run.world is not None and (in_process or behind_virtual_bus):
+            world = create_device(run.world.backend, "world", loaded.world, resources)  # type: ignore[arg-type]
             if not isinstance(world, Simulator):
                 raise TypeError(f"world: backend {run.world.backend!r} is not a Simulator")
             self.world = world
             resources["world"] = world
+        buses = {name: self._with_record_path(bus) for name, bus in run.buses.items()}
+        device_configs = {name: self._with_own_record_path(config) for name, config in loaded.devices.items()}
+        if behind_virtual_bus:
+            self.firmware = self._build_firmware(behind_virtual_bus, buses, device_configs, resources)
+            resources["can_pump"] = self.firmware.poll
+        used = {config.bus for config in device_configs.values() if isinstance(config, CanDeviceConfig) and isinstance(config.bus, str)}
+        self.ports = {name: CanPort.open(bus, name) for name, bus in buses.items() if name in used}
+        resources["can_buses"] = self.ports
         for name, section in run.devices.items():
-            self.devices[name] = create_device(section.backend, name, self.loaded.devices[name], resources)
+            self.devices[name] = create_device(section.backend, name, device_configs[name], resources)
+        self._on_can = any(isinstance(config, CanDeviceConfig) for config in device_configs.values())
         roles = run.controller.roles
         self.master: Robot = self._role(roles.master_robot, Robot)
         self.slave: Robot = self._role(roles.slave_robot, Robot)
@@ -69,6 +93,44 @@ class Service:
         self.heart_tracker: MotionTracker | None = self._role(roles.heart_tracker, MotionTracker) if roles.heart_tracker else None
         self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names)
 
+    def _build_firmware(self, names: list[str], buses: dict[str, BusConfig], device_configs: dict[str, BaseModel],
+                        resources: dict[str, Any]) -> Firmware:
+        """The simulated devices behind the virtual buses, each run by a firmware node at its proxy's bus and node id."""
+        run, loaded = self.run_config, self.loaded
+        simulated: dict[str, Device] = {}
+        nodes = []
+        bus_configs = dict(buses)
+        for name in names:
+            section = run.devices[name].simulated
+            assert section is not None  # validation refuses a virtual-bus device without one
+            device = simulated[name] = create_device(section.backend, name, loaded.simulated[name], resources)
+            config = device_configs[name]
+            assert isinstance(config, CanDeviceConfig)
+            bus_name = config.bus if isinstance(config.bus, str) else f"{name}.bus"
+            if not isinstance(config.bus, str):
+                bus_configs[bus_name] = config.bus
+            _check_same_axes(name, config, device)
+            node: dict[str, Any] = {"device": name, "bus": bus_name, "node_id": config.node_id}
+            if isinstance(config, CanRobotConfig):
+                node["profile"] = config.profile
+            nodes.append(node)
+        firmware = create_device("sim.can_firmware", "firmware", {"nodes": nodes},
+                                 {"simulated_devices": simulated, "bus_configs": bus_configs})
+        if not isinstance(firmware, Firmware):
+            raise TypeError(f"backend 'sim.can_firmware' is a {type(firmware).__name__}, not a Firmware")
+        return firmware
+
+    def _with_record_path(self, bus: BusConfig) -> BusConfig:
+        """A relative ``record:`` file goes into the run's output directory."""
+        if bus.record is None or self.output_dir is None or Path(bus.record).is_absolute():
+            return bus
+        return bus.model_copy(update={"record": str(self.output_dir / bus.record)})
+
+    def _with_own_record_path(self, config: BaseModel) -> BaseModel:
+        if isinstance(config, CanDeviceConfig) and isinstance(config.bus, BusConfig):
+            return config.model_copy(update={"bus": self._with_record_path(config.bus)})
+        return config
+
     def _role(self, name: str, interface: type) -> Any:
         device = self.devices[name]
         if not isinstance(device, interface):
@@ -76,20 +138,50 @@ class Service:
         return device
 
     def _all_devices(self) -> list[Device]:
-        return ([self.world] if self.world is not None else []) + list(self.devices.values())
+        """Lifecycle order: the world, the firmware behind the buses, then the devices as configured."""
+        head: list[Device] = [d for d in (self.world, self.firmware) if d is not None]
+        return head + list(self.devices.values())
 
     def start(self) -> None:
+        """Configure everything, tare the force sensors (robots at rest, out of contact), activate.
+
+        The firmware is activated as soon as it is configured: the nodes on the far side of a bus
+        run before the host's devices connect, as powered hardware does (a CAN sensor's tare needs
+        its node to answer).
+        """
         for device in self._all_devices():
             device.configure()
+            if device is self.firmware:
+                device.activate()
+        if self._on_can:  # after configure: a device with a bus of its own opens its port there
+            self.can_master = CanMaster.for_devices(self.devices, self.ports.values())
         if self.run_config.controller.tare_sensors:
             self.master_sensor.tare()
             self.slave_sensor.tare()
         for device in self._all_devices():
-            device.activate()
+            if device.state is not DeviceState.ACTIVE:
+                device.activate()
 
     def shutdown(self) -> None:
-        for device in reversed(self._all_devices()):
-            device.shutdown()
+        """Shut down in reverse order. Deactivating a CAN robot sends it a zero command; the firmware
+        runs once more so that its simulated robot gets it, as a real node would."""
+        errors: list[BaseException] = []
+        for device in reversed(list(self.devices.values())):
+            errors += _attempt(device.shutdown)
+        if self.firmware is not None:
+            if self.firmware.state is DeviceState.ACTIVE:
+                errors += _attempt(self.firmware.poll)
+            errors += _attempt(self.firmware.shutdown)
+        if self.world is not None:
+            errors += _attempt(self.world.shutdown)
+        for port in self.ports.values():
+            errors += _attempt(port.close)
+        if errors:
+            raise errors[0]
+
+    def health(self) -> dict[str, Health]:
+        """Every device's health (state, faults, counters), the firmware's and the world's included."""
+        return {device.name: device.health() for device in self._all_devices()}
 
     def telemetry_columns(self) -> list[str]:
         truth = [f"truth_{n}" for n in getattr(self.world, "truth_names", ())]
@@ -114,6 +206,8 @@ class Service:
         controller = self.controller
         update = controller.update
         step_world = self.world.step if self.world is not None else None
+        sync = self.can_master.sync if self.can_master is not None else None
+        pump = self.firmware.poll if self.firmware is not None else None  # in-process nodes answer here
         truth = getattr(self.world, "truth_values", None)
         record = writer.append if writer is not None else None
         progress_every = max(1, cycles // 200)
@@ -142,12 +236,18 @@ class Service:
                         result.late_cycles += 1
                     deadline += period
                 t = k * period
+                if sync is not None:
+                    sync()
+                    if pump is not None:
+                        pump()
                 command_m, command_s = update(
                     t, read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
                     read_heart() if read_heart is not None else None,
                 )
                 write_master(command_m)
                 write_slave(command_s)
+                if pump is not None:
+                    pump()
                 if record is not None and (decimation == 1 or k % decimation == 0):
                     row = controller.last_row
                     row.insert(0, k)
@@ -196,3 +296,20 @@ class Service:
     def stop(self, reason: str = "requested") -> None:
         self._stop_reason = reason
 
+
+
+def _attempt(action: Callable[[], object]) -> list[BaseException]:
+    """Run one shutdown step; return its error instead of raising, so that every step runs."""
+    try:
+        action()
+    except Exception as exc:  # noqa: BLE001 - collected and re-raised by the caller
+        return [exc]
+    return []
+
+
+def _check_same_axes(name: str, config: CanDeviceConfig, device: Device) -> None:
+    """A proxy and the simulated device its node runs must agree on the axes."""
+    wanted = getattr(config, "axes", None)
+    actual = getattr(device, "axis_names", None)
+    if wanted is not None and actual is not None and tuple(wanted) != tuple(actual):
+        raise ValueError(f"devices.{name}: the proxy has axes {list(wanted)}, its simulated device {list(actual)}")

@@ -54,7 +54,13 @@ def lowest_stable_rate_hz(num: tuple[float, ...], den: tuple[float, ...], kp: fl
     return high
 
 
-def check_rates(run: RunConfig, world: BaseModel | None, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+def check_rates(run: RunConfig, world: BaseModel | None, devices: dict[str, BaseModel],
+                simulated: dict[str, BaseModel] | None = None) -> list[ConfigIssue]:
+    """Issues for a physics rate that is not a multiple of the control rate and for unstable PID loops.
+
+    A robot's plant model comes from its backend, or, for a device whose backend has none (a CAN
+    proxy knows no dynamics), from its ``simulated:`` section when it has one.
+    """
     from teleop.config import ConfigIssue
 
     ctl = run.controller
@@ -67,16 +73,21 @@ def check_rates(run: RunConfig, world: BaseModel | None, devices: dict[str, Base
                 issues.append(ConfigIssue("world.physics_rate_hz", f"{physics} Hz is not a whole multiple of controller.rate_hz {ctl.rate_hz} Hz"))
     for role, spec in (("master", ctl.master), ("slave", ctl.slave)):
         device = getattr(ctl.roles, f"{role}_robot")
-        issues += _check_pid(run, devices, device, role, spec.pid, ctl.axis)
+        issues += _check_pid(run, devices, simulated or {}, device, role, spec.pid, ctl.axis)
     return issues
 
 
-def _check_pid(run: RunConfig, devices: dict[str, BaseModel], device: str, role: str, pid: PIDSpec, axis: str) -> list[ConfigIssue]:
+def _check_pid(run: RunConfig, devices: dict[str, BaseModel], simulated: dict[str, BaseModel], device: str, role: str,
+               pid: PIDSpec, axis: str) -> list[ConfigIssue]:
     from teleop.config import ConfigIssue
 
     section = run.devices[device]
     cls = get_backend(section.backend).load()
     model = cls.nominal_transfer_function(devices[device], axis)  # type: ignore[attr-defined]
+    if model is None and section.simulated is not None and device in simulated:
+        section = section.simulated
+        cls = get_backend(section.backend).load()
+        model = cls.nominal_transfer_function(simulated[device], axis)  # type: ignore[attr-defined]
     if model is None:
         return []
     num, den = model
