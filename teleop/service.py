@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
 from pydantic import BaseModel
 
 from drivers import Device, DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, Simulator, create_device
@@ -80,7 +81,7 @@ class Service:
             self.firmware = self._build_firmware(behind_virtual_bus, buses, device_configs, resources)
             resources["can_pump"] = self.firmware.poll
         used = {config.bus for config in device_configs.values() if isinstance(config, CanDeviceConfig) and isinstance(config.bus, str)}
-        self.ports = {name: CanPort.open(bus, name) for name, bus in buses.items() if name in used}
+        self.ports = {name: _open_port(name, bus) for name, bus in buses.items() if name in used}
         resources["can_buses"] = self.ports
         for name, section in run.devices.items():
             self.devices[name] = create_device(section.backend, name, device_configs[name], resources)
@@ -296,6 +297,13 @@ class Service:
     def stop(self, reason: str = "requested") -> None:
         self._stop_reason = reason
 
+
+
+def _open_port(name: str, bus: BusConfig) -> CanPort:
+    try:
+        return CanPort.open(bus, name)
+    except (OSError, can.CanError, ValueError) as exc:
+        raise RuntimeError(f"buses.{name}: cannot open {bus.interface} channel {bus.channel!r}: {exc}") from exc
 
 
 def _attempt(action: Callable[[], object]) -> list[BaseException]:

@@ -29,9 +29,15 @@ def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, k
     t = 1.0 / rate_hz
     num_d, den_d, _ = signal.cont2discrete((np.asarray(num, float), np.asarray(den, float)), t, method="zoh")
     num_d = np.trim_zeros(np.atleast_1d(np.squeeze(num_d)), "f")
-    pid_num = np.polyadd(np.polyadd(kp * np.polymul([t, 0.0], [1.0, -1.0]), ki * t * np.array([t, 0.0, 0.0])),
-                         kd * np.polymul([1.0, -1.0], [1.0, -1.0]))
-    pid_den = np.polymul([t, 0.0], [1.0, -1.0])
+    if ki == 0.0:
+        # A PD controller: without the integrator the (z - 1) factor of the general form cancels,
+        # and leaving it in would put a spurious root at exactly 1.
+        pid_num = np.polyadd(kp * np.array([t, 0.0]), kd * np.array([1.0, -1.0]))
+        pid_den = np.array([t, 0.0])
+    else:
+        pid_num = np.polyadd(np.polyadd(kp * np.polymul([t, 0.0], [1.0, -1.0]), ki * t * np.array([t, 0.0, 0.0])),
+                             kd * np.polymul([1.0, -1.0], [1.0, -1.0]))
+        pid_den = np.polymul([t, 0.0], [1.0, -1.0])
     characteristic = np.polyadd(np.polymul(den_d, pid_den), np.polymul(num_d, pid_num))
     return float(np.max(np.abs(np.roots(characteristic))))
 
