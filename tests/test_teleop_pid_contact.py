@@ -101,3 +101,31 @@ def test_paper_gains_are_stable_at_10_khz_and_lowest_stable_rate_is_found():
     assert 5000 < lowest < 10000
     assert pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 125, 9.21, 0.0103, lowest * 0.99) >= 1.0
     assert math.isfinite(lowest)
+
+
+def test_a_pd_loop_has_no_spurious_root_at_one_and_matches_a_simulation():
+    """The experiments' slave PD (Kp 1000, Ki 0, Kd 20) on the Quanser model at 1 kHz: the rate check
+    must see the PD's own poles (the general PID form has a (z - 1) factor that cancels when Ki = 0),
+    and the radius it reports must be the decay rate a simulated step response shows."""
+    import numpy as np
+    from scipy import signal
+
+    from sim_backends.quanser import QuanserConfig, SimQuanserPlanar
+
+    num, den = SimQuanserPlanar.nominal_transfer_function(QuanserConfig(axes=["x"]), "x")
+    radius = pid_pole_radius(num, den, 1000.0, 0.0, 20.0, 1000.0)
+    assert 0.9 < radius < 0.999
+    # closed loop by brute force: ZOH plant, backward-difference PD, unit reference step
+    t = 1e-3
+    ad, bd, cd, _, _ = signal.cont2discrete(signal.tf2ss(num, den), t, method="zoh")
+    x = np.zeros((ad.shape[0], 1))
+    previous_error, errors = 1.0, []
+    for _ in range(2000):
+        error = 1.0 - (cd @ x).item()
+        u = 1000.0 * error + 20.0 * (error - previous_error) / t
+        previous_error = error
+        x = ad @ x + bd * u
+        errors.append(abs(error))
+    # after the transient the error envelope decays like radius**k (the slowest pole dominates)
+    decay = max(errors[1500:1600]) / max(errors[500:600])
+    assert decay == pytest.approx(radius ** 1000, rel=0.5)
