@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import enum
 from abc import ABC
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 from drivers.errors import DeviceStateError
@@ -61,6 +63,7 @@ class Device(ABC):
         self._state = DeviceState.UNCONFIGURED
         self._faults: list[Fault] = []
         self._counters: dict[str, int] = {}
+        self._counters_view = MappingProxyType(self._counters)
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -112,6 +115,16 @@ class Device(ABC):
     # -- health ----------------------------------------------------------------------------
     def health(self) -> Health:
         return Health(self.name, self._state, tuple(self._faults), dict(self._counters))
+
+    @property
+    def counters(self) -> Mapping[str, int]:
+        """The live counters, read-only: for a supervisor that looks every cycle (``health()`` copies)."""
+        return self._counters_view
+
+    @property
+    def fault_count(self) -> int:
+        """How many faults the device has reported so far (cheap to poll)."""
+        return len(self._faults)
 
     def report_fault(self, kind: str, message: str, timestamp_s: float, *, fatal: bool = False) -> None:
         """Record a fault; a fatal one moves the device to ERROR."""

@@ -421,15 +421,13 @@ class SimFirmwareBackend(Firmware):
                 raise TypeError(f"{name}: device {node.device!r} is a {type(device).__name__}; a node runs a robot, "
                                 "a force sensor or a motion tracker")
 
-    @property
-    def nodes(self) -> list[SimNode]:
-        return self.firmware.nodes
+        self.nodes: tuple[SimNode, ...] = tuple(self.firmware.nodes)  # kept after shutdown, for their counters
 
     def health(self) -> Health:
         """The nodes' counters as ``<device>.<counter>`` (what each node received, rejected, sent)."""
         base = super().health()
         counters = dict(base.counters)
-        for node in self.firmware.nodes:
+        for node in self.nodes:
             counters.update({f"{node.device.name}.{k}": v for k, v in sorted(node.counters.items())})
         return Health(base.device, base.state, base.faults, counters)
 
