@@ -189,3 +189,20 @@ def test_network_database_decodes_on_bus_ids_with_plain_cantools() -> None:
 
 def test_a_second_protocol_parses_the_same_file() -> None:
     assert set(Protocol().specs) == set(P.specs)
+
+
+@pytest.mark.parametrize("channel", [None, "vcan0", 3, ("a", ["mutable"])])
+def test_a_frame_deep_copies_as_a_message_does(channel) -> None:
+    """The virtual bus deep-copies each frame per receiver: Frame's shortcut gives Message's copy."""
+    import copy
+
+    import can
+
+    message, _ = P.encode(P.spec("Wrench_FD"), 3, dict.fromkeys(catalog.WRENCH_SIGNALS, 1.5), counter=4)
+    message.channel, message.timestamp, message.is_rx = channel, 12.5, False
+    ours, theirs = copy.deepcopy(message), can.Message.__deepcopy__(message, {})
+    assert type(ours) is can.Message
+    assert all(getattr(ours, f) == getattr(theirs, f) for f in can.Message.__slots__ if f != "__weakref__")
+    assert ours.data is not message.data and ours.data == message.data
+    if not isinstance(channel, (str, int, type(None))):
+        assert ours.channel == channel and ours.channel is not channel

@@ -69,6 +69,40 @@ class FrameSpec:
         return self.base_id + node_id
 
 
+class Frame(can.Message):
+    """A ``can.Message`` that python-can's virtual bus can copy cheaply; on any other interface just a Message.
+
+    ``VirtualBus.send`` deep-copies every frame once per receiving endpoint, and
+    ``Message.__deepcopy__`` sends the data bytearray and the channel through ``copy.deepcopy``
+    (a ``__reduce_ex__`` round trip for the bytearray), which cost more than encoding the frame.
+    This makes the same copy directly: a fresh data buffer, every other field as it is (they are
+    numbers, flags and the channel name or number, all immutable; any other channel is deep-copied).
+    The copy is a plain ``can.Message``, as ``Message.__deepcopy__`` returns.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> can.Message:
+        copy_ = _new_message(can.Message)
+        copy_.timestamp = self.timestamp
+        copy_.arbitration_id = self.arbitration_id
+        copy_.is_extended_id = self.is_extended_id
+        copy_.is_remote_frame = self.is_remote_frame
+        copy_.is_error_frame = self.is_error_frame
+        channel = self.channel
+        copy_.channel = channel if channel is None or type(channel) in (str, int) else copy.deepcopy(channel, memo)
+        copy_.dlc = self.dlc
+        copy_.data = bytearray(self.data)
+        copy_.is_fd = self.is_fd
+        copy_.is_rx = self.is_rx
+        copy_.bitrate_switch = self.bitrate_switch
+        copy_.error_state_indicator = self.error_state_indicator
+        return copy_
+
+
+_new_message = object.__new__  # a Message without running __init__: __deepcopy__ sets every slot
+
+
 @dataclass(frozen=True, slots=True)
 class DecodedFrame:
     spec: FrameSpec
@@ -151,7 +185,7 @@ class Protocol:
         frame_id = spec.frame_id(node_id)
         payload = bytearray(spec.message.encode(data, strict=False))
         payload[0] = e2e_crc(frame_id, payload)  # E2E_CRC is byte 0 of every frame (start bit 0, 8 bits)
-        message = can.Message(
+        message = Frame(
             arbitration_id=frame_id,
             data=payload,
             is_extended_id=False,
