@@ -54,8 +54,8 @@ def e2e_crc(data_id: int, payload: bytes | bytearray) -> int:
     table = _SAE_J1850
     crc = table[0xFF ^ (data_id & 0xFF)]
     crc = table[crc ^ ((data_id >> 8) & 0xFF)]
-    for i in range(1, len(payload)):
-        crc = table[crc ^ payload[i]]
+    for byte in payload[1:]:  # iterating a (short) copy is cheaper than indexing
+        crc = table[crc ^ byte]
     return crc ^ 0xFF
 
 
@@ -69,9 +69,14 @@ class RxStatus(enum.Enum):
     CORRUPTED = "rx_corrupted"
     REJECTED = "rx_rejected"
 
+    # Enum's own __hash__ is Python code (hash of the name); every received frame indexes the
+    # checker's counts by its status, so the members, which are singletons compared by identity,
+    # hash by identity instead (C code, the same for equal members since equal means identical).
+    __hash__ = object.__hash__
+
     @property
     def counter_name(self) -> str:
-        return self.value
+        return self._value_  # the plain attribute behind ``value`` (which is itself a descriptor)
 
     @property
     def usable(self) -> bool:

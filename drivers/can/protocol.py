@@ -25,6 +25,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import cantools
@@ -103,8 +104,11 @@ class Frame(can.Message):
 _new_message = object.__new__  # a Message without running __init__: __deepcopy__ sets every slot
 
 
-@dataclass(frozen=True, slots=True)
-class DecodedFrame:
+class DecodedFrame(NamedTuple):
+    """One decoded frame. A named tuple: immutable, and several times cheaper to make than a
+    frozen dataclass (whose ``__init__`` goes through ``object.__setattr__`` per field), which
+    counts at one per received frame."""
+
     spec: FrameSpec
     node_id: int
     arbitration_id: int
@@ -143,6 +147,11 @@ class Protocol:
                 raise ValueError(f"{dbc_path}: node-addressed frame {message.name} must have node bits 0 in its id")
             self.specs[message.name] = spec
             self._by_base[message.frame_id] = spec
+        #: ``lookup`` for every valid 11-bit id, for the decoder (one dict lookup per frame)
+        self._by_id: dict[int, tuple[FrameSpec, int]] = {}
+        for arbitration_id in range(0x800):
+            if (found := self.lookup(arbitration_id)) is not None:
+                self._by_id[arbitration_id] = found
         self.rejected = 0
         self.rejections: Counter[str] = Counter()
 
@@ -203,7 +212,7 @@ class Protocol:
                 return self._reject("not a data frame")
             if message.is_extended_id:
                 return self._reject("extended id")
-            found = self.lookup(message.arbitration_id)
+            found = self._by_id.get(message.arbitration_id)
             if found is None:
                 return self._reject("unknown id")
             spec, node = found
