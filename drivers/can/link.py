@@ -181,12 +181,21 @@ class CanLink:
 
         ``sync_seen`` returns the port's ``sync_count`` as of the oldest part of the device's value.
         Without a timeout (lockstep) this only drains what is there.
+
+        A device whose every part already answers the latest SYNC skips the drain: another
+        device's read on the shared port dispatched its frames, and all a further drain could
+        find is frames for other devices (dispatched when those read) or extra frames for this
+        one beyond its answer (dispatched at the next cycle's first read). Per cycle, that
+        leaves one drain per port, not one per device, each ending in an empty ``recv``.
+        Before the first SYNC there is nothing to compare with, so every read drains.
         """
         port = self._port()
+        target = port.sync_count
+        if target and sync_seen() >= target:
+            return
         port.drain()
         timeout = port.receive_timeout_s
-        if timeout > 0.0 and port.sync_count and sync_seen() < port.sync_count:
-            target = port.sync_count
+        if timeout > 0.0 and target and sync_seen() < target:
             if not port.wait(timeout, lambda: sync_seen() >= target):
                 self.device.count("rx_timeout")
 
