@@ -63,6 +63,34 @@ from drivers.errors import DeviceError, MissingResourceError
 NodeHandler = Callable[[DecodedFrame], None]
 
 
+class _LastDecoded:
+    """The frame a node decoded last, for the next node handed the very same frame.
+
+    A port hands a broadcast frame (the SYNC) to every node subscribed to it, one after the
+    other. Each node still checks it with its own E2E checker (the counters are per node), but
+    decoding it once is enough. Only frames that decoded are kept: a frame the protocol rejects
+    is decoded, and counted as rejected, by every node, as before.
+    """
+
+    __slots__ = ("decoded", "message", "protocol")
+
+    def __init__(self) -> None:
+        self.message: can.Message | None = None
+        self.protocol: Protocol | None = None
+        self.decoded: DecodedFrame | None = None
+
+    def decode(self, protocol: Protocol, message: can.Message) -> DecodedFrame | None:
+        if message is self.message and protocol is self.protocol:
+            return self.decoded
+        decoded = protocol.decode(message)
+        if decoded is not None:
+            self.message, self.protocol, self.decoded = message, protocol, decoded
+        return decoded
+
+
+_last_decoded = _LastDecoded()
+
+
 def _clock_of(device: Device) -> Callable[[], float]:
     world = getattr(device, "world", None)
     if world is not None and hasattr(world, "time_s"):
@@ -109,7 +137,7 @@ class SimNode:
 
     def _pipeline(self, by_id: Mapping[int, NodeHandler]) -> Callable[[can.Message], None]:
         def on_message(message: can.Message) -> None:
-            decoded = self.protocol.decode(message)
+            decoded = _last_decoded.decode(self.protocol, message)
             handler = by_id.get(message.arbitration_id) if decoded is not None else None
             if decoded is None or handler is None:
                 self.checker.count_rejected()
