@@ -7,8 +7,9 @@ that is either its own (``bus:`` a ``BusConfig``: opened at configure, closed at
 
 Per control cycle the controller side sends a SYNC on every bus (``drivers.can.master.CanMaster``);
 the nodes answer with their frames; a read drains the bus (waiting up to the bus's
-``receive_timeout_s`` for this cycle's frames) and returns the latest valid value, stamped with the
-time it was received; a write encodes and sends the command frames. See ``drivers.can.link`` for the
+``receive_timeout_s`` for this cycle's frames; not at all if an earlier read on the shared port
+already brought this device's answer) and returns the latest valid value, stamped with the time it
+was received; a write encodes and sends the command frames. See ``drivers.can.link`` for the
 counters, the clock and the staleness fault.
 
 Quantization these frames add (``teleop.dbc``): positions 1 nm; velocities 1 um/s (classic) or
