@@ -291,3 +291,26 @@ def test_a_missing_shared_bus_is_named() -> None:
     robot = CanRobot("r", CanRobot.Config(bus="can9", node_id=1, profile="phantom", axes=["x"]), {"can_buses": {}})
     with pytest.raises(DeviceError, match="can9"):
         robot.configure()
+
+
+def test_one_drain_per_cycle_serves_every_proxy_and_late_frames_wait_for_the_next(rig) -> None:
+    """The first read after a SYNC dispatches every device's answer; reads of devices that have
+    theirs do not drain again, and a frame arriving after that is taken at the next cycle."""
+    p, port = rig.proxies, rig.port
+    for _ in range(3):
+        rig.master.sync()
+        rig.firmware.poll()
+        p["master"].read_state()
+        received = port.received
+        p["slave"].read_state(), p["master_ft"].read_wrench(), p["slave_ft"].read_wrench(), p["heart"].read_position()
+        assert port.received == received  # nothing more was drained
+        rig.firmware.poll()
+        rig.world.step(PERIOD_S)
+    ok = p["heart"].health().counters["rx_ok"]
+    rig.firmware.nodes[4].on_sync()  # an extra position frame, after this cycle's answer was read
+    p["heart"].read_position()
+    assert p["heart"].health().counters["rx_ok"] == ok  # still queued
+    rig.master.sync()
+    rig.firmware.poll()
+    p["master"].read_state()  # the next cycle's first read drains it, with the answers
+    assert p["heart"].health().counters["rx_ok"] == ok + 2
