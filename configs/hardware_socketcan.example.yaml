@@ -130,7 +130,7 @@ controller:
   master:                   # the experiments' contact impedance k_m2 300 N/m, m_m2 300 kg, c_m2 420 Ns/m
     no_contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
     contact: {stiffness_n_per_m: 300, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
-    pid: {kp: 2.0, ki: 0.2, kd: 0.004, output_limit: 1.0e-3}
+    pid: {kp: 0.37, ki: 9.0, kd: 0.0046, output_limit: 1.0e-3}   # stable at 1 kHz on eq. (5) (as configs/vcan_mva.yaml)
   slave:                    # k_s2 50 N/m, m_s2 0.02 kg, c_s2 1.4 Ns/m; the experiments' slave PID (N)
     no_contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
     contact: {stiffness_n_per_m: 50, natural_frequency_rad_s: 50.0, damping_ratio: 0.7}

@@ -107,11 +107,11 @@ controller:
   master:                   # Table 3: Z_m1 (10 kg, 14 Ns/m, 10 N/m), Z_m2 (200 kg, 280 Ns/m, 200 N/m)
     no_contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
     contact: {stiffness_n_per_m: 200, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
-    pid: {kp: 2.0, ki: 0.2, kd: 0.004, output_limit: 1.0e-3}
+    pid: {kp: 0.37, ki: 9.0, kd: 0.0046, output_limit: 1.0e-3}
   slave:                    # Table 3: Z_s1 (10 kg, 14 Ns/m, 10 N/m), Z_s2 (0.004 kg, 0.28 Ns/m, 10 N/m)
     no_contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 1.0, damping_ratio: 0.7}
-    contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 50.0, damping_ratio: 0.7}
-    pid: {kp: 2.0, ki: 0.2, kd: 0.004, output_limit: 1.0e-3}
+    contact: {stiffness_n_per_m: 10, natural_frequency_rad_s: 5.774, damping_ratio: 0.577}  # 0.30 kg, 2.0 Ns/m: see README
+    pid: {kp: 0.37, ki: 9.0, kd: 0.0046, output_limit: 1.0e-3}
   contact_detection:        # by position, as the paper's simulation; hysteresis 1 mm; leave after 20 ms clear
     method: position
     enter_threshold: 0.0

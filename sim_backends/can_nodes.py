@@ -43,9 +43,11 @@ node is a separate controller. A node's clock is its device's world time when it
 
 from __future__ import annotations
 
+import copy
+import random
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import can
@@ -59,6 +61,7 @@ from drivers.can.link import NODE_STATES
 from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSpec, Protocol, default_protocol
 from drivers.device import Device
 from drivers.errors import DeviceError, MissingResourceError
+from drivers.faults import FaultSpec
 
 NodeHandler = Callable[[DecodedFrame], None]
 
@@ -110,6 +113,8 @@ class SimNode:
         protocol: Protocol | None = None,
         clock: Callable[[], float] | None = None,
         heartbeat_period_s: float = 0.1,
+        faults: Sequence[FaultSpec] = (),
+        seed: int = 0,
     ) -> None:
         self.device = device
         self.protocol = protocol or default_protocol()
@@ -125,6 +130,10 @@ class SimNode:
         self.counters: Counter[str] = Counter()
         self._tx_counter = CounterSource()
         self._next_heartbeat_s: float | None = None
+        # injected frame and node faults (drivers.faults), each frame drawn from a seeded generator
+        self._faults = tuple(f for f in faults if f.scope in ("frame", "node"))
+        self._rng = random.Random(f"{seed}:{node_id}")
+        self._delayed: list[tuple[float, can.Message]] = []
         self._heartbeat = self.protocol.spec(catalog.heartbeat_frame(self.layout))
         sync = self.protocol.spec(catalog.sync_frame(self.layout))
         self.port.subscribe([sync.frame_id(0)], self._pipeline({sync.frame_id(0): self._on_sync_frame}), self.name, exclusive=False)
@@ -159,9 +168,11 @@ class SimNode:
         """Sample the device and publish its frames. Subclasses implement it."""
 
     def poll(self) -> int:
-        """Drain the bus endpoint, answering every frame found; send the heartbeat if due. Returns frames drained."""
+        """Drain the bus endpoint, answering every frame found; send the heartbeat and delayed frames if due.
+        Returns frames drained."""
         count = self.port.drain()
         self.heartbeat_if_due()
+        self.send_delayed()
         return count
 
     def send(self, spec: FrameSpec, values: Mapping[str, float]) -> None:
@@ -172,12 +183,53 @@ class SimNode:
             self.counters["tx_nonfinite"] += 1  # the host sees the data go stale
             return
         self.counters["tx_saturated"] += saturated
+        if self._faults and self._inject(message):
+            return
+        self._transmit(message)
+
+    def _transmit(self, message: can.Message) -> None:
         try:
             self.port.send(message)
         except can.CanError:
             self.counters["tx_error"] += 1
             return
         self.counters["tx"] += 1
+
+    def _inject(self, message: can.Message) -> bool:
+        """Apply the active injected faults to an outgoing frame; True if they disposed of it."""
+        now = self.clock()
+        for fault in self._faults:
+            if not fault.active(now):
+                continue
+            kind = fault.kind
+            if kind == "silence":
+                self.counters["injected_silence"] += 1
+                return True
+            if self._rng.random() >= fault.probability:
+                continue
+            self.counters[f"injected_{kind}"] += 1
+            if kind == "drop":
+                return True
+            if kind == "delay":
+                self._delayed.append((now + fault.delay_s, message))
+                return True
+            if kind == "corrupt":  # after the CRC was computed: the receiver's check must fail
+                data = bytearray(message.data)
+                data[-1] ^= 0x01
+                message.data = data
+            elif kind == "duplicate":
+                self._transmit(copy.copy(message))
+        return False
+
+    def send_delayed(self) -> None:
+        """Send the delayed frames that are due (in the order they were delayed)."""
+        if not self._delayed:
+            return
+        now = self.clock()
+        due = [m for t, m in self._delayed if t <= now + 1e-12]
+        self._delayed = [(t, m) for t, m in self._delayed if t > now + 1e-12]
+        for message in due:
+            self._transmit(message)
 
     def heartbeat_if_due(self) -> None:
         now = self.clock()
@@ -379,6 +431,7 @@ class SimFirmware:
             if node.owns_port:
                 node.port.drain()
             node.heartbeat_if_due()
+            node.send_delayed()
 
     def close(self, *, shutdown_devices: bool = True) -> None:
         for node in self.nodes:
@@ -406,6 +459,8 @@ class FirmwareNodeConfig(BaseModel):
     profile: Literal["phantom", "quanser"] | None = Field(None, description="robots: the command profile; null: from the robot")
     heartbeat_period_s: float = Field(0.1, gt=0.0)
     command_timeout_s: float | None = Field(None, gt=0.0, description="robots: the firmware's command watchdog")
+    faults: list[FaultSpec] = Field(default_factory=list, description="injected frame and node faults (drivers.faults)")
+    seed: int = Field(0, description="seeds the draws of the probabilistic faults")
 
 
 class SimFirmwareConfig(BaseModel):
@@ -437,7 +492,7 @@ class SimFirmwareBackend(Firmware):
             if node.bus not in buses:
                 raise MissingResourceError(f"{name}: node {node.node_id} is on bus {node.bus!r}, which is not declared")
             device, bus = devices[node.device], buses[node.bus]
-            common: dict[str, Any] = {"heartbeat_period_s": node.heartbeat_period_s}
+            common: dict[str, Any] = {"heartbeat_period_s": node.heartbeat_period_s, "faults": node.faults, "seed": node.seed}
             if isinstance(device, Robot):
                 self.firmware.add_robot(device, bus, node.node_id, profile=node.profile,
                                         command_timeout_s=node.command_timeout_s, **common)

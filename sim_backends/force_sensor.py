@@ -224,6 +224,11 @@ class SimForceSensor(ForceSensor):
         self._chain = _SampleChain(channels, body.external_force_n, self._refill_blocks, self.count,
                                    self.world.time_s, period_s, 1e-9 * self.world.physics_dt_s)
         self.world.add_physics_listener(self._chain)
+        # Injected faults (drivers.faults, sensor kinds) act on the readings, after the signal chain.
+        self._faults = [f for f in resources.get("faults", {}).get(name, ()) if f.scope == "sensor"]
+        self._frozen: Wrench | None = None
+        if self._faults:
+            self._read_wrench = self._read_faulty  # type: ignore[method-assign]
 
     # -- signal chain -------------------------------------------------------------------------
     def _steady_state(self, value: float) -> list[list[float]]:
@@ -257,6 +262,31 @@ class SimForceSensor(ForceSensor):
 
     def _read_wrench(self) -> Wrench:
         return self._chain.latest
+
+    def _read_faulty(self) -> Wrench:
+        """``_read_wrench`` with the injected faults that are active now applied (in the order listed)."""
+        wrench = self._chain.latest
+        t = self.world.time_s
+        for fault in self._faults:
+            if not fault.active(t):
+                if fault.kind == "freeze":
+                    self._frozen = None
+                continue
+            if fault.kind == "freeze":  # a stuck converter: fresh samples, the same values
+                if self._frozen is None:
+                    self._frozen = wrench
+                wrench = Wrench(wrench.timestamp_s, *self._frozen[1:])
+            elif fault.kind == "nan":
+                wrench = Wrench(wrench.timestamp_s, *([math.nan] * 6))
+            elif fault.kind == "saturate":
+                values = list(wrench[1:])
+                for i in self._driven:
+                    values[i] = math.copysign(self.rated_range[i], values[i] or 1.0)
+                wrench = Wrench(wrench.timestamp_s, *values)
+            elif fault.kind == "bias_jump":
+                fx, fy, fz = (a + b for a, b in zip(wrench[1:4], fault.bias_n))
+                wrench = Wrench(wrench.timestamp_s, fx, fy, fz, *wrench[4:])
+        return wrench
 
     def _tare(self, samples: int) -> Wrench:
         """Average ``samples`` fresh samples at the present state and subtract that from now on."""

@@ -740,18 +740,24 @@ def metrics_to_json(metrics: Mapping[str, Any]) -> dict[str, float | int | None]
 
     ``json.dumps(metrics_to_json(m), allow_nan=False)`` always succeeds.
     """
-    out: dict[str, float | int | None] = {}
-    for key, value in metrics.items():
-        if value is None:
-            out[key] = None
-        elif isinstance(value, (bool, np.bool_)):
-            out[key] = bool(value)  # type: ignore[assignment]
-        elif isinstance(value, (int, np.integer)):
-            out[key] = int(value)
-        else:
-            v = float(value)
-            out[key] = v if math.isfinite(v) else None
-    return out
+    return {key: _json_value(value) for key, value in metrics.items()}
+
+
+def _json_value(value: Any) -> Any:
+    """Numbers as JSON numbers (non-finite as null); strings as they are; lists and mappings
+    (the safety report's fault records) value by value."""
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, Mapping):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
+    v = float(value)
+    return v if math.isfinite(v) else None
 
 
 def metrics_from_json(data: Mapping[str, Any]) -> dict[str, float | int]:

@@ -1,8 +1,9 @@
 """``teleop``: list backends, validate configurations, run the controller, report on a run.
 
 Exit status: 0 success; 2 the configuration is invalid (every issue is printed with its field
-path); 1 the run failed at run time; 130 interrupted by SIGINT, 143 by SIGTERM (devices are shut
-down and the telemetry flushed first).
+path); 1 the run failed at run time; 3 the safety supervisor latched a fault (the run went on to
+its end in the safe state; the fault is named on stderr and in metrics.json); 130 interrupted by
+SIGINT, 143 by SIGTERM (devices are shut down and the telemetry flushed first).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import yaml
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_INVALID_CONFIG = 2
+EXIT_SAFETY_FAULT = 3
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 
 
@@ -151,12 +153,27 @@ def cmd_run(args: argparse.Namespace) -> int:
         service.shutdown()
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
+    _write_safety(result, loaded, out / "safety.json")
     metrics = _report(out, loaded.raw, result.wall_s, plots=not args.no_plots)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if result.stopped_by is not None:
         print(f"stopped early by {result.stopped_by}", file=sys.stderr)
         return EXIT_SIGNAL.get(result.stopped_by, EXIT_RUNTIME)
+    if result.faults:
+        print(f"safety fault latched ({result.safety_state}): {result.faults[0]}", file=sys.stderr)
+        for fault in result.faults[1:]:
+            print(f"  then: {fault}", file=sys.stderr)
+        return EXIT_SAFETY_FAULT
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _write_safety(result: Any, loaded: Any, path: Path) -> None:
+    from teleop import safety
+
+    run = loaded.run
+    limit = run.safety.force_limit_n if run.safety.enabled else None
+    report = safety.report(result.safety_state, result.faults, run.faults, run.controller.period_s, limit)
+    path.write_text(json.dumps(report, indent=2) + "\n")
 
 
 def _write_health(service: Any, path: Path) -> None:
@@ -202,6 +219,9 @@ def _report(out: Path, raw: dict[str, Any], wall_s: float | None, plots: bool) -
         table, float(controller["force_scale"]), axis=controller.get("axis", "x"),
         heart_frequency_rad_s=heart.get("frequency_rad_s"), heart_amplitude_m=heart.get("amplitude_m"), wall_s=wall_s,
     )
+    safety_path = out / "safety.json"
+    if safety_path.exists():  # the supervisor's record of the run (teleop run writes it)
+        metrics.update(json.loads(safety_path.read_text()))
     analysis.write_metrics_json(metrics, out / "metrics.json")
     scenario = raw.get("paper_scenario")
     print(paper.comparison_table(metrics, scenario) if scenario else json.dumps(analysis.metrics_to_json(metrics), indent=2))

@@ -21,6 +21,7 @@ from drivers.can.bus import BusConfig
 from drivers.can.busload import BusLoad, bus_loads
 from drivers.can.link import CanDeviceConfig
 from drivers.errors import BackendNotFoundError
+from drivers.faults import FaultSpec
 from drivers.registry import get_backend
 from teleop.impedance import Impedance, derive
 
@@ -114,6 +115,42 @@ class ControllerConfig(Strict):
         return 1.0 / self.rate_hz
 
 
+class SafetyConfig(Strict):
+    """The safety supervisor (``teleop.safety``): limits, detection thresholds, the safe reaction."""
+
+    enabled: bool = True
+    force_limit_n: float | None = Field(
+        5.5, gt=0.0, description="cap on the force commanded into the tissue, k_f f_h (scenario 1: tissue damage above 5.5 N)")
+    tissue_force_limit_n: float = Field(5.5, gt=0.0, description="a measured tissue force f_e above this is a fault")
+    slave_workspace_m: tuple[float, float] | None = Field(
+        None, description="allowed slave positions along the switched axis; null: the slave robot's position limits")
+    max_reference_velocity_m_s: float = Field(0.5, gt=0.0)
+    max_reference_acceleration_m_s2: float = Field(
+        2000.0, gt=0.0, description="the light contact model reacts hard to force noise: the paper scenarios peak near 400 m/s^2")
+    max_effort_saturated_s: float = Field(0.05, gt=0.0, description="a PID at its output limit this long is a fault")
+    staleness_limit_s: float = Field(0.005, gt=0.0, description="a reading older than this is a fault (the watchdog)")
+    stuck_window_s: float | None = Field(
+        0.05, gt=0.0, description="a force reading bit-identical this long while it must change (slave in contact with "
+                                  "the beating heart, master handle moving) is a stuck sensor; null: off")
+    stuck_min_speed_m_s: float = Field(0.002, ge=0.0, description="the master handle speed above which its force must change")
+    max_force_step_n: float | None = Field(
+        1.0, gt=0.0, description="a force reading that jumps more than this from one cycle to the next is a sensor fault "
+                                 "(a lost tare, a glitch): the tissue and the hand cannot move that fast; null: off")
+    lost_frames_limit: int = Field(3, ge=0, description="more CAN frames lost or repeated than this within lost_frames_window_s is a fault")
+    lost_frames_window_s: float = Field(0.1, gt=0.0)
+    node_silent_s: float = Field(0.3, gt=0.0, description="a CAN node with no frame at all (heartbeat included) this long is silent")
+    retreat_distance_m: float = Field(
+        0.015, gt=0.0, description="how far the slave backs away from the tissue on a fault in contact: more than the "
+                                   "heart's peak-to-peak motion, so the heart cannot reach the tool")
+    retreat_time_s: float = Field(0.3, gt=0.0, description="duration of the (minimum-jerk) retreat")
+
+    @model_validator(mode="after")
+    def _workspace(self) -> SafetyConfig:
+        if self.slave_workspace_m is not None and not self.slave_workspace_m[0] < self.slave_workspace_m[1]:
+            raise ValueError(f"slave_workspace_m must be (min, max) with min < max, got {self.slave_workspace_m}")
+        return self
+
+
 class TelemetryConfig(Strict):
     enabled: bool = True
     decimation: int = Field(1, ge=1, description="record every Nth control cycle")
@@ -148,7 +185,10 @@ class RunConfig(Strict):
     buses: dict[str, BusConfig] = Field(default_factory=dict)
     devices: dict[str, BackendSection]
     controller: ControllerConfig
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+    #: injected faults, for testing the safety layer on simulated devices (drivers.faults)
+    faults: list[FaultSpec] = Field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -239,6 +279,8 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
             raise ConfigError([ConfigIssue("<file>", str(exc))], name) from None
     if not isinstance(raw, dict):
         raise ConfigError([ConfigIssue("<root>", "the file must hold a mapping")], name)
+    if "extends" in raw:
+        raw = _extend(raw, Path(source).parent if not isinstance(source, dict) else Path.cwd(), name)
     raw = apply_overrides(raw, overrides or [])
     if simulate:
         raw = as_simulation(raw)
@@ -261,6 +303,7 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
             issues += _check_simulated(dev_name, section)
     issues += _check_roles(run)
     issues += _check_buses(run, devices)
+    issues += _check_faults(run, devices)
     loads: dict[str, BusLoad] = {}
     warnings: list[str] = []
     if not issues:
@@ -272,6 +315,34 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     if issues:
         raise ConfigError(issues, name, loads)
     return LoadedConfig(run, world, devices, raw, simulated, loads, tuple(warnings))
+
+
+def _extend(raw: dict[str, Any], directory: Path, name: str, depth: int = 0) -> dict[str, Any]:
+    """``extends: BASE.yaml`` (relative to the file): the base, with this file's keys merged over it.
+
+    Mappings merge key by key, recursively; anything else (a list, a value) replaces the base's.
+    """
+    base_name = raw.get("extends")
+    if not isinstance(base_name, str) or depth > 8:
+        raise ConfigError([ConfigIssue("extends", "must name one base file (and bases may nest 8 deep at most)")], name)
+    base_path = directory / base_name
+    try:
+        base = yaml.safe_load(base_path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError([ConfigIssue("extends", f"cannot read {base_path}: {exc}")], name) from None
+    if not isinstance(base, dict):
+        raise ConfigError([ConfigIssue("extends", f"{base_path} must hold a mapping")], name)
+    if "extends" in base:
+        base = _extend(base, base_path.parent, name, depth + 1)
+    own = {k: v for k, v in raw.items() if k != "extends"}
+    return _merge(base, own)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else copy.deepcopy(value)
+    return out
 
 
 def bus_of(device_config: BaseModel, buses: dict[str, BusConfig]) -> BusConfig | None:
@@ -334,6 +405,34 @@ def _check_buses(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIs
             issues.append(ConfigIssue(
                 f"devices.{dev_name}", "is on a virtual bus, where only a simulated node can answer it: add a simulated: "
                                        "section (the simulated device the node runs)"))
+    return issues
+
+
+def _check_faults(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+    """A fault must name a device that can have it: frame and node faults a device behind a
+    simulated node (on a virtual bus), sensor faults a simulated force sensor."""
+    issues = []
+    for i, fault in enumerate(run.faults):
+        path = f"faults.{i}.device"
+        section = run.devices.get(fault.device)
+        if section is None:
+            issues.append(ConfigIssue(path, f"names device {fault.device!r}, which is not under devices: ({', '.join(run.devices)})"))
+            continue
+        config = devices.get(fault.device)
+        bus = bus_of(config, run.buses) if config is not None else None
+        on_virtual_bus = bus is not None and bus.interface == "virtual"
+        if fault.scope in ("frame", "node") and not on_virtual_bus:
+            issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated CAN node: {fault.device!r} is not "
+                                            "on a virtual bus"))
+        if fault.scope == "sensor":
+            simulated = section.simulated if bus is not None else section
+            try:
+                interface = get_backend(simulated.backend).interface if simulated is not None else None
+            except BackendNotFoundError:
+                continue
+            if simulated is None or interface != "ForceSensor" or not simulated.backend.startswith("sim."):
+                issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated force sensor (sim.*): "
+                                                f"{fault.device!r} is not one"))
     return issues
 
 

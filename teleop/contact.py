@@ -50,3 +50,8 @@ class ContactDetector:
         self._pending_since_s = None
         self.switches += 1
         return True
+
+    def reset(self) -> None:
+        """Out of contact, nothing pending (the switch count stays)."""
+        self.in_contact = False
+        self._pending_since_s = None

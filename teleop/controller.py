@@ -52,7 +52,8 @@ class _FollowAxis:
 class Controller:
     """The switched-impedance teleoperation controller (Cheng & Tavakoli), for one robot pair."""
 
-    def __init__(self, config: ControllerConfig, master_axes: tuple[str, ...], slave_axes: tuple[str, ...]) -> None:
+    def __init__(self, config: ControllerConfig, master_axes: tuple[str, ...], slave_axes: tuple[str, ...],
+                 force_limit_n: float | None = None) -> None:
         self.config = config
         dt = config.period_s
         axes = [config.axis, *config.follow_axes]
@@ -71,6 +72,7 @@ class Controller:
         self.switched = SwitchedAxis(
             m.no_contact.impedance(), m.contact.impedance(), s.no_contact.impedance(), s.contact.impedance(), kf, dt,
             config.ramp.distance_m if config.ramp else None, config.ramp.time_s if config.ramp else None,
+            force_limit_n,
         )
         self._channels: list[SwitchedAxis | _FollowAxis] = [self.switched]
         for _ in config.follow_axes:
@@ -90,6 +92,7 @@ class Controller:
         self._switched_wrench_index = self._wrench_index[0]
         self._single_axis = len(axes) == len(master_axes) == len(slave_axes) == 1
         self._master_pid, self._slave_pid = self._master_pids[0], self._slave_pids[0]
+        self.switched_pids = (self._master_pid, self._slave_pid)
         self.last_row: list[float] = []
 
     def update(self, t_s: float, master: RobotState, slave: RobotState, master_wrench: Wrench,
@@ -136,3 +139,50 @@ class Controller:
         self.last_row = row
         return (_new_tuple(RobotCommand, (t_s, tuple(master_efforts))),
                 _new_tuple(RobotCommand, (t_s, tuple(slave_efforts))))
+
+    # -- the safe reaction (teleop.safety) ------------------------------------------------------
+    def reference_positions(self) -> tuple[list[float], list[float]]:
+        """The reference positions of every controlled axis now: (master, slave), switched axis first."""
+        return ([channel.master.position_m for channel in self._channels],
+                [channel.slave.position_m for channel in self._channels])
+
+    def track(self, t_s: float, master: RobotState, slave: RobotState, master_wrench: Wrench, slave_wrench: Wrench,
+              heart: TrackedPosition | None, master_references: list[float], slave_references: list[float],
+              zero_master: bool = False, zero_slave: bool = False) -> tuple[RobotCommand, RobotCommand]:
+        """One cycle that tracks given references (the supervisor's) instead of the impedance models.
+
+        The models are parked on those references, at rest, so that the telemetry row shows what
+        the robots track. ``zero_*``: that robot gets zero effort (its state is unusable).
+        """
+        heart_m = heart.positions_m[0] if heart is not None else _NAN
+        switched = self.switched
+        # contact is still detected, for the record (the models are parked below whatever it says)
+        x_slave = slave.positions_m[self._switched_slave_index]
+        signal = x_slave - heart_m if self._detect_by_position else -slave_wrench[self._switched_wrench_index]
+        if self.detector.update(t_s, signal):
+            switched.set_contact(self.detector.in_contact)
+        row: list[float] = [t_s, 1.0 if switched.in_contact else 0.0, switched.blend_weight, heart_m]
+        master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
+        for (channel, i_m, i_s, i_w, pid_m, pid_s), xr_m, xr_s in zip(self._plan, master_references, slave_references):
+            for model, reference in ((channel.master, xr_m), (channel.slave, xr_s)):
+                model.position_m = reference
+                model.velocity_m_s = 0.0
+            x_m = master.positions_m[i_m]
+            x_s = slave.positions_m[i_s]
+            e_m = xr_m - x_m
+            e_s = xr_s - x_s
+            u_m = master_efforts[i_m] = 0.0 if zero_master else pid_m.step(e_m)
+            u_s = slave_efforts[i_s] = 0.0 if zero_slave else pid_s.step(e_s)
+            row += (x_m, xr_m, e_m, master.velocities_m_s[i_m], u_m, x_s, xr_s, e_s, slave.velocities_m_s[i_s], u_s,
+                    master_wrench[i_w], -slave_wrench[i_w])
+        self.last_row = row
+        return RobotCommand(t_s, tuple(master_efforts)), RobotCommand(t_s, tuple(slave_efforts))
+
+    def resume(self) -> None:
+        """After a safety reset: out of contact, the models at rest where they are, the PIDs cleared."""
+        self.switched.set_contact(False)
+        self.detector.reset()
+        for channel in self._channels:
+            channel.master.velocity_m_s = channel.slave.velocity_m_s = 0.0
+        for pid in (*self._master_pids, *self._slave_pids):
+            pid.reset()

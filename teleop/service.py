@@ -32,8 +32,10 @@ from drivers.can.bus import BusConfig, CanPort
 from drivers.can.link import CanDeviceConfig
 from drivers.can.master import CanMaster
 from drivers.can.proxies import CanRobotConfig
+from drivers.faults import FaultSpec
 from teleop.config import LoadedConfig
 from teleop.controller import Controller
+from teleop.safety import SafetyFault, Supervisor
 from teleop.telemetry import TelemetryWriter
 
 
@@ -46,6 +48,9 @@ class RunResult:
     late_cycles: int = 0
     lateness_s: list[float] = field(default_factory=list)
     telemetry_path: Path | None = None
+    #: the supervisor's state at the end ("ok", "hold", "retreat"; "off" without one) and every fault it logged
+    safety_state: str = "off"
+    faults: list[SafetyFault] = field(default_factory=list)
 
 
 class Service:
@@ -57,6 +62,7 @@ class Service:
         self.firmware: Firmware | None = None
         self.ports: dict[str, CanPort] = {}
         self.can_master: CanMaster | None = None
+        self.supervisor: Supervisor | None = None
         self.devices: dict[str, Device] = {}
         self._on_can = False
         self._stop_reason: str | None = None
@@ -64,7 +70,7 @@ class Service:
     # -- composition --------------------------------------------------------------------------
     def build(self) -> None:
         run, loaded = self.run_config, self.loaded
-        resources: dict[str, Any] = {"seed": run.seed}
+        resources: dict[str, Any] = {"seed": run.seed, "faults": self._faults_by_device()}
         behind_virtual_bus = [name for name in run.devices if loaded.on_virtual_bus(name)]
         in_process = [name for name, config in loaded.devices.items() if not isinstance(config, CanDeviceConfig)]
         # A hardware configuration may carry a world for `--backend sim`; it is built only when some
@@ -92,7 +98,9 @@ class Service:
         self.master_sensor: ForceSensor = self._role(roles.master_sensor, ForceSensor)
         self.slave_sensor: ForceSensor = self._role(roles.slave_sensor, ForceSensor)
         self.heart_tracker: MotionTracker | None = self._role(roles.heart_tracker, MotionTracker) if roles.heart_tracker else None
-        self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names)
+        safety = run.safety
+        self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names,
+                                     force_limit_n=safety.force_limit_n if safety.enabled else None)
 
     def _build_firmware(self, names: list[str], buses: dict[str, BusConfig], device_configs: dict[str, BaseModel],
                         resources: dict[str, Any]) -> Firmware:
@@ -111,7 +119,8 @@ class Service:
             if not isinstance(config.bus, str):
                 bus_configs[bus_name] = config.bus
             _check_same_axes(name, config, device)
-            node: dict[str, Any] = {"device": name, "bus": bus_name, "node_id": config.node_id}
+            node: dict[str, Any] = {"device": name, "bus": bus_name, "node_id": config.node_id, "seed": run.seed,
+                                    "faults": [f for f in run.faults if f.device == name and f.scope != "sensor"]}
             if isinstance(config, CanRobotConfig):
                 node["profile"] = config.profile
             nodes.append(node)
@@ -120,6 +129,14 @@ class Service:
         if not isinstance(firmware, Firmware):
             raise TypeError(f"backend 'sim.can_firmware' is a {type(firmware).__name__}, not a Firmware")
         return firmware
+
+    def _faults_by_device(self) -> dict[str, list[FaultSpec]]:
+        """The injected sensor faults, by device (the simulated sensors take theirs from resources)."""
+        faults: dict[str, list[FaultSpec]] = {}
+        for fault in self.run_config.faults:
+            if fault.scope == "sensor":
+                faults.setdefault(fault.device, []).append(fault)
+        return faults
 
     def _with_record_path(self, bus: BusConfig) -> BusConfig:
         """A relative ``record:`` file goes into the run's output directory."""
@@ -162,6 +179,10 @@ class Service:
         for device in self._all_devices():
             if device.state is not DeviceState.ACTIVE:
                 device.activate()
+        if self.run_config.safety.enabled:
+            self.supervisor = Supervisor(
+                self.run_config.safety, self.controller, self.run_config.controller.period_s, self.master, self.slave,
+                self.master_sensor, self.slave_sensor, self.heart_tracker, self.devices, self.can_master)
 
     def shutdown(self) -> None:
         """Shut down in reverse order. Deactivating a CAN robot sends it a zero command; the firmware
@@ -186,7 +207,8 @@ class Service:
 
     def telemetry_columns(self) -> list[str]:
         truth = [f"truth_{n}" for n in getattr(self.world, "truth_names", ())]
-        return ["cycle", *self.controller.columns, *truth]
+        safety = ["safety_state"] if self.supervisor is not None else []
+        return ["cycle", *self.controller.columns, *truth, *safety]
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, telemetry_path: Path | None = None, progress: Callable[[int, int], None] | None = None) -> RunResult:
@@ -208,6 +230,9 @@ class Service:
         update = controller.update
         step_world = self.world.step if self.world is not None else None
         sync = self.can_master.sync if self.can_master is not None else None
+        supervisor = self.supervisor
+        supervisor_check = supervisor.check if supervisor is not None else None
+        supervisor_after_update = supervisor.after_update if supervisor is not None else None
         pump = self.firmware.poll if self.firmware is not None else None  # in-process nodes answer here
         truth = getattr(self.world, "truth_values", None)
         record = writer.append if writer is not None else None
@@ -241,10 +266,20 @@ class Service:
                     sync()
                     if pump is not None:
                         pump()
-                command_m, command_s = update(
-                    t, read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
-                    read_heart() if read_heart is not None else None,
-                )
+                if supervisor is None:
+                    command_m, command_s = update(
+                        t, read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
+                        read_heart() if read_heart is not None else None,
+                    )
+                else:
+                    readings = (read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
+                                read_heart() if read_heart is not None else None)
+                    if supervisor_check(t, k, *readings):
+                        command_m, command_s = controller.track(t, *readings, *supervisor.references(t),
+                                                                *supervisor.zero_effort())
+                    else:
+                        command_m, command_s = update(t, *readings)
+                        supervisor_after_update(t, k)
                 write_master(command_m)
                 write_slave(command_s)
                 if pump is not None:
@@ -254,6 +289,8 @@ class Service:
                     row.insert(0, k)
                     if truth is not None:
                         row += truth()
+                    if supervisor is not None:
+                        row.append(supervisor.state.value)
                     record(row)
                 if step_world is not None:
                     step_world(period)
@@ -272,6 +309,9 @@ class Service:
             result.wall_s = time.perf_counter() - start
             if self._stop_reason is not None:
                 result.stopped_by = self._stop_reason
+            if supervisor is not None:
+                result.safety_state = supervisor.state.name.lower()
+                result.faults = list(supervisor.faults)
             self._restore_signal_handlers(previous)
             if writer is not None:
                 writer.close()
@@ -293,6 +333,11 @@ class Service:
 
     def _on_signal(self, signum: int, frame: object) -> None:
         self._stop_reason = signal.Signals(signum).name
+
+    def reset_faults(self) -> None:
+        """The operator's reset of a latched safety fault: teleoperation resumes from where the robots are."""
+        if self.supervisor is not None:
+            self.supervisor.reset()
 
     def stop(self, reason: str = "requested") -> None:
         self._stop_reason = reason

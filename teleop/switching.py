@@ -18,6 +18,8 @@ The master and slave reference models of one axis, and what happens at a contact
 
 from __future__ import annotations
 
+import math
+
 from teleop.impedance import Impedance, ReferenceModel, blend
 
 _BLEND_STEPS = 1000
@@ -26,13 +28,18 @@ _BLEND_STEPS = 1000
 class SwitchedAxis:
     """Master and slave reference models of the axis the heart moves along."""
 
-    __slots__ = ("master", "slave", "force_scale", "z_m1", "z_m2", "z_s1", "z_s2", "in_contact",
+    __slots__ = ("master", "slave", "force_scale", "force_limit_n", "commanded_force_n", "z_m1", "z_m2", "z_s1", "z_s2", "in_contact",
                  "ramp_distance_m", "ramp_rate", "blend_weight", "_ramp_progress", "_master_ramp_anchor", "_slave_ramp_anchor")
 
     def __init__(self, z_m1: Impedance, z_m2: Impedance, z_s1: Impedance, z_s2: Impedance, force_scale: float,
-                 dt_s: float, ramp_distance_m: float | None = None, ramp_time_s: float | None = None) -> None:
+                 dt_s: float, ramp_distance_m: float | None = None, ramp_time_s: float | None = None,
+                 force_limit_n: float | None = None) -> None:
         self.z_m1, self.z_m2, self.z_s1, self.z_s2 = z_m1, z_m2, z_s1, z_s2
         self.force_scale = force_scale
+        #: cap on the force commanded into the tissue, |k_f f_h| (the safety limit; inf: none)
+        self.force_limit_n = math.inf if force_limit_n is None else force_limit_n
+        #: the force last commanded into the tissue, k_f f_h after the cap (N)
+        self.commanded_force_n = 0.0
         self.master = ReferenceModel(z_m1, dt_s)
         self.slave = ReferenceModel(z_s1, dt_s)
         self.in_contact = False
@@ -88,7 +95,8 @@ class SwitchedAxis:
         model.set_impedance(mixed, weight * target.stiffness_n_per_m * anchor_m / mixed.stiffness_n_per_m)
 
     def step(self, hand_force_n: float, tissue_force_n: float) -> tuple[float, float]:
-        """Eqs. (1)-(2) for one period: the master sees f_h only; the slave k_f f_h - f_e in contact.
+        """Eqs. (1)-(2) for one period: the master sees f_h only; the slave k_f f_h - f_e in contact,
+        with k_f f_h capped at ``force_limit_n``.
 
         Each model advances as ``ReferenceModel.step`` does, written out here: this runs every
         control cycle, and the two calls cost more than the arithmetic they wrap.
@@ -99,6 +107,12 @@ class SwitchedAxis:
         xr_m = m.position_m = m._a00 * x + m._a01 * v + m._b0 * u
         m.velocity_m_s = m._a10 * x + m._a11 * v + m._b1 * u
         slave_input = self.force_scale * hand_force_n
+        cap = self.force_limit_n
+        if slave_input > cap:
+            slave_input = cap
+        elif slave_input < -cap:
+            slave_input = -cap
+        self.commanded_force_n = slave_input
         if self.in_contact:
             slave_input -= tissue_force_n
         m = self.slave

@@ -1,0 +1,74 @@
+"""Each shipped fault config (configs/faults/): the paper's scenario 1 over the virtual CAN bus, a
+fault injected at 12 s in firm contact. The supervisor must detect it within the stated number of
+cycles, keep the tissue force below the limit, back the slave clear of the beating heart, and the
+run must end with its status and telemetry intact, the CLI exiting 3 and naming the fault."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from teleop.analysis import load_telemetry
+from teleop.cli import EXIT_SAFETY_FAULT, main
+
+ROOT = Path(__file__).resolve().parents[1]
+FAULT_CONFIGS = {p.stem: p for p in sorted((ROOT / "configs" / "faults").glob("*.yaml"))}
+
+#: kind -> (what the supervisor detects it as, the most cycles (1 kHz) detection may take).
+#: Frame faults are random: the bounds hold for the configs' seed and leave room for others.
+EXPECTED = {
+    "drop": ("frames_lost", 20),         # more than 3 of the sensor's frames lost within 100 ms
+    "delay": ("frames_lost", 20),        # late frames overtaken by later ones: the counter jumps back
+    "corrupt": ("frames_rejected", 20),  # the first frame whose CRC fails
+    "duplicate": ("frames_lost", 60),    # more than 3 repeated counters within 100 ms
+    # the master's node goes silent: its loop runs on a frozen state for a cycle, the handle jerks,
+    # and the JR3 sees the jump before the watchdog's 5 ms are up
+    "silence": ("sensor_jump", 6),
+    "freeze": ("sensor_stuck", 51),      # 50 ms of bit-identical force in contact with the beating heart
+    "saturate": ("sensor_saturated", 1),
+    "nan": ("stale", 6),                 # NaN cannot be encoded: the node sends nothing, the data go stale
+    "bias_jump": ("sensor_jump", 1),     # 2 N in one cycle
+}
+FORCE_LIMIT_N = 5.5
+
+
+def test_there_is_a_config_for_every_fault_kind():
+    from drivers.faults import FAULT_KINDS
+
+    assert set(FAULT_CONFIGS) == set(FAULT_KINDS) == set(EXPECTED)
+
+
+@pytest.mark.parametrize("kind", sorted(EXPECTED))
+def test_injected_fault_is_caught_and_the_slave_backs_away(kind, tmp_path, capsys):
+    code = main(["run", str(FAULT_CONFIGS[kind]), "--out", str(tmp_path), "--no-progress", "--no-plots"])
+    err = capsys.readouterr().err
+    detected_as, max_cycles = EXPECTED[kind]
+    assert code == EXIT_SAFETY_FAULT, err
+    assert "safety fault latched (retreat)" in err and detected_as in err
+
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["safety_state"] == "retreat" and metrics["force_limit_n"] == FORCE_LIMIT_N
+    [injected] = metrics["injected_faults"]
+    assert injected["kind"] == kind and injected["detected_as"] == detected_as
+    assert 0 <= injected["latency_cycles"] <= max_cycles, injected
+    assert metrics["faults"][0]["kind"] == detected_as
+
+    # telemetry intact to the end: every cycle recorded, the safe state from detection on
+    table = load_telemetry(tmp_path / "telemetry.csv")
+    t = np.asarray(table["time_s"])
+    assert len(t) == 14000 and t[-1] == pytest.approx(13.999)
+    state = np.asarray(table["safety_state"])
+    detected = t >= injected["detected_s"] - 1e-9
+    assert np.all(state[detected] == 2) and np.all(state[t < 12.0] == 0)
+
+    # the tissue was never pushed past the limit, and the slave ends clear of the beating heart
+    tissue = np.asarray(table["truth_tissue_force_n"])
+    assert tissue.max() < FORCE_LIMIT_N
+    last_second = t >= 13.0
+    assert np.all(tissue[last_second] == 0.0)
+    slave = np.asarray(table["slave_position_x_m"])
+    heart = np.asarray(table["truth_heart_position_m"])
+    assert np.max(slave[last_second]) < np.min(heart[last_second])
