@@ -22,14 +22,16 @@ Speed: the force channels along the axes the robot moves on are computed sample 
 others (the torques, and forces across the robot's axes) see a constant true value, so the
 filter leaves them at that value exactly, and their noisy, clipped, quantized outputs are computed
 ahead in vectorized blocks. The result is the same sample for sample. The per-sample path lives
-in ``_SampleChain``, one small class with ``__slots__`` for both vendors' sensors, so that the
-interpreter's attribute caches see a single type there.
+in ``_SampleChain``, one small class with ``__slots__`` for both vendors' sensors, whose
+``physics_step`` is generated per sensor as straight-line arithmetic with the filter
+coefficients, limits and resolutions written in (``_compile_physics_step``).
 """
 
 from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -38,6 +40,7 @@ from scipy import signal
 
 from drivers import ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
+from sim_backends.plant import _literal
 from sim_backends.world import WORLD_AXES, world_from
 
 Six = tuple[float, float, float, float, float, float]
@@ -95,8 +98,8 @@ class ATIGammaConfig(ForceSensorConfig):
 
 
 class _DrivenChannel(NamedTuple):
-    """What the per-sample path needs for one driven force channel, gathered once (a tuple: the
-    per-sample path unpacks it in one step)."""
+    """What the per-sample path needs for one driven force channel, gathered once (the generated
+    ``physics_step`` has the numbers written in and the objects in its closure)."""
 
     index: int  # fx, fy, fz: 0, 1, 2
     plant: Any  # the robot axis along it (its acceleration loads the tool's mass)
@@ -118,10 +121,16 @@ class _SampleChain:
     The blocks are filled by the sensor (``SimForceSensor._refill_blocks``): per row, the sample as
     the ``Wrench`` tuple will hold it (a slot for the timestamp, then fx..tz with the undriven
     channels final) and how many undriven channels saturated; per driven channel, its noise.
+
+    ``physics_step(t_s, on_grid=True)`` takes a sample into ``latest`` if one is due at ``t_s``;
+    with ``on_grid=False`` it takes one now and leaves the sample grid alone (configure and tare do
+    that). It is an instance attribute, generated for this sensor's channels (``_compile_physics_step``)
+    and bound to the chain, as ``LinearAxis.step`` is.
     """
 
     __slots__ = ("channels", "external", "offset", "block_row", "const_block", "saturated_ahead", "refill", "count",
-                 "t0_s", "period_s", "samples_taken", "next_sample_s", "tolerance_s", "next_due_s", "latest")
+                 "t0_s", "period_s", "samples_taken", "next_sample_s", "tolerance_s", "next_due_s", "latest",
+                 "physics_step")
 
     def __init__(self, channels: list[_DrivenChannel], external: list[float], refill: Any, count: Any,
                  t0_s: float, period_s: float, tolerance_s: float) -> None:
@@ -134,6 +143,7 @@ class _SampleChain:
         self.refill = refill
         self.count = count
         # Sample k is due at t0 + k * period, computed from k so that rounding never accumulates.
+        # (t0, period and tolerance are written into physics_step as constants: set here only.)
         self.t0_s = t0_s
         self.period_s = period_s
         self.samples_taken = 0
@@ -141,42 +151,83 @@ class _SampleChain:
         self.tolerance_s = tolerance_s
         self.next_due_s = self.next_sample_s - tolerance_s  # the comparison physics_step makes
         self.latest = Wrench(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.physics_step: Callable[..., None] = _compile_physics_step(
+            channels, external, t0_s, period_s, tolerance_s).__get__(self)
 
-    def physics_step(self, t_s: float, on_grid: bool = True) -> None:
-        """Take a sample into ``latest`` if one is due at ``t_s``; with ``on_grid=False``, take one now
-        and leave the sample grid alone (configure and tare do that)."""
-        if on_grid:
-            if t_s < self.next_due_s:
-                return
-            taken = self.samples_taken = self.samples_taken + 1
-            next_s = self.next_sample_s = self.t0_s + (taken + 1) * self.period_s
-            self.next_due_s = next_s - self.tolerance_s
-        row = self.block_row
-        if row >= _BLOCK:
-            self.refill()
-            row = 0
-        self.block_row = row + 1
-        values = self.const_block[row]  # undriven channels are final here; driven ones are overwritten
-        values[0] = t_s
-        saturated = self.saturated_ahead[row]
-        if saturated:
-            self.count("saturated", saturated)
-        external, offset = self.external, self.offset
-        for i, plant, weight_n, mass_kg, bias, limit, res, stages, noise in self.channels:
-            # true force through the sensor: external + tool weight - tool inertia
-            value = external[i] + weight_n - mass_kg * plant.acceleration_m_s2
-            # on-board filter: second-order sections, transposed direct form II
-            for b0, b1, b2, a1, a2, z in stages:
-                out = b0 * value + z[0]
-                z[0] = b1 * value - a1 * out + z[1]
-                z[1] = b2 * value - a2 * out
-                value = out
-            raw = value + bias + noise[row]
-            if raw > limit or raw < -limit:
-                self.count("saturated")
-                raw = limit if raw > 0 else -limit
-            values[i + 1] = _floor(raw / res + 0.5) * res - offset[i]
-        self.latest = _new_wrench(Wrench, values)  # a copy: the row belongs to the block
+
+def _constant(value: float) -> str:
+    """Source for exactly ``value``, in parentheses if negative so that ``x - (-c) * y`` reads as meant."""
+    text = _literal(value)
+    return f"({text})" if text.startswith("-") else text
+
+
+def _compile_physics_step(channels: list[_DrivenChannel], external: list[float], t0_s: float, period_s: float,
+                          tolerance_s: float) -> Callable[..., None]:
+    """Generate ``physics_step(self, t_s, on_grid=True)`` for one sensor: its driven channels written out.
+
+    The loops over channels and filter sections, and the tuple unpacking that feeds them, cost
+    more than the arithmetic (as for the plants, ``sim_backends.plant._compile_step``). Written
+    out with the constants in (``repr`` of every float, so the same values exactly) and the
+    operations in the same order as the chain describes them, the samples are the same bit for
+    bit. The objects a sample reads (plants, filter states, noise, the external force) are the
+    generated function's closure: the same lists, updated in place by the world, ``tare`` and
+    ``SimForceSensor._refill_blocks``.
+    """
+    c = _constant
+    names: list[str] = ["external"]
+    objects: list[Any] = [external]
+    lines = [
+        "    if on_grid:",
+        "        if t_s < self.next_due_s:",
+        "            return",
+        "        taken = self.samples_taken = self.samples_taken + 1",
+        f"        next_s = self.next_sample_s = {c(t0_s)} + (taken + 1) * {c(period_s)}",
+        f"        self.next_due_s = next_s - {c(tolerance_s)}",
+        "    row = self.block_row",
+        f"    if row >= {_BLOCK}:",
+        "        self.refill()",
+        "        row = 0",
+        "    self.block_row = row + 1",
+        "    values = self.const_block[row]  # undriven channels are final here; driven ones are overwritten",
+        "    values[0] = t_s",
+        "    saturated = self.saturated_ahead[row]",
+        "    if saturated:",
+        '        self.count("saturated", saturated)',
+        "    offset = self.offset",
+    ]
+    for n, ch in enumerate(channels):
+        i = ch.index
+        names += [f"plant{n}", f"noise{n}"]
+        objects += [ch.plant, ch.noise]
+        lines += [
+            f"    # {WRENCH_AXES[i]}: true force through the sensor: external + tool weight - tool inertia",
+            f"    value = external[{i}] + {c(ch.weight_n)} - {c(ch.mass_kg)} * plant{n}.acceleration_m_s2",
+        ]
+        for s, (b0, b1, b2, a1, a2, z) in enumerate(ch.stages):
+            state = f"z{n}_{s}"
+            names.append(state)
+            objects.append(z)
+            lines += [
+                "    # on-board filter, second-order section: transposed direct form II" if s == 0 else "    # next section",
+                f"    out = {c(b0)} * value + {state}[0]",
+                f"    {state}[0] = {c(b1)} * value - {c(a1)} * out + {state}[1]",
+                f"    {state}[1] = {c(b2)} * value - {c(a2)} * out",
+                "    value = out",
+            ]
+        lines += [
+            f"    raw = value + {c(ch.bias)} + noise{n}[row]",
+            f"    if raw > {c(ch.limit)} or raw < {c(-ch.limit)}:",
+            '        self.count("saturated")',
+            f"        raw = {c(ch.limit)} if raw > 0 else {c(-ch.limit)}",
+            f"    values[{i + 1}] = _floor(raw / {c(ch.resolution)} + 0.5) * {c(ch.resolution)} - offset[{i}]",
+        ]
+    lines.append("    self.latest = _new_wrench(Wrench, values)  # a copy: the row belongs to the block")
+    source = "\n".join([f"def make({', '.join(names)}):", "  def physics_step(self, t_s, on_grid=True):",
+                        *("  " + line for line in lines), "  return physics_step"])
+    namespace: dict[str, Any] = {"_floor": _floor, "_new_wrench": _new_wrench, "Wrench": Wrench}
+    axes = "".join(WRENCH_AXES[ch.index] for ch in channels) or "none"
+    exec(compile(source, f"<force sensor physics_step, driven {axes}>", "exec"), namespace)  # noqa: S102 - our own source
+    return namespace["make"](*objects)  # type: ignore[no-any-return]
 
 
 class SimForceSensor(ForceSensor):
