@@ -118,9 +118,11 @@ class _DrivenChannel(NamedTuple):
 class _SampleChain:
     """The sample grid and the per-sample signal chain of one sensor; the world's physics listener.
 
-    The blocks are filled by the sensor (``SimForceSensor._refill_blocks``): per row, the sample as
-    the ``Wrench`` tuple will hold it (a slot for the timestamp, then fx..tz with the undriven
-    channels final) and how many undriven channels saturated; per driven channel, its noise.
+    The blocks are filled by the sensor (``SimForceSensor._refill_blocks``): per undriven channel,
+    its final output for each row (``undriven_blocks``, a list per channel rather than a list per
+    row: a block of rows was 4096 more lists and a float per row for every slot the sample
+    overwrites, whose allocation and freeing cost more than the sampling between refills); per
+    row, how many undriven channels saturated; per driven channel, its noise.
 
     ``physics_step(t_s, on_grid=True)`` takes a sample into ``latest`` if one is due at ``t_s``;
     with ``on_grid=False`` it takes one now and leaves the sample grid alone (configure and tare do
@@ -128,17 +130,19 @@ class _SampleChain:
     and bound to the chain, as ``LinearAxis.step`` is.
     """
 
-    __slots__ = ("channels", "external", "offset", "block_row", "const_block", "saturated_ahead", "refill", "count",
+    __slots__ = ("channels", "undriven", "external", "offset", "block_row", "undriven_blocks", "saturated_ahead",
+                 "refill", "count",
                  "t0_s", "period_s", "samples_taken", "next_sample_s", "tolerance_s", "next_due_s", "latest",
                  "physics_step")
 
-    def __init__(self, channels: list[_DrivenChannel], external: list[float], refill: Any, count: Any,
-                 t0_s: float, period_s: float, tolerance_s: float) -> None:
+    def __init__(self, channels: list[_DrivenChannel], undriven: list[int], external: list[float], refill: Any,
+                 count: Any, t0_s: float, period_s: float, tolerance_s: float) -> None:
         self.channels = channels
+        self.undriven = undriven  # fx..tz indices of the channels computed ahead
         self.external = external  # the world-frame force on the tool; the world updates it in place
         self.offset = [0.0] * 6  # subtracted after quantization: what tare() removed
         self.block_row = _BLOCK
-        self.const_block: list[list[float]] = []
+        self.undriven_blocks: list[list[float]] = [[] for _ in undriven]  # refilled in place
         self.saturated_ahead: list[int] = []
         self.refill = refill
         self.count = count
@@ -152,7 +156,7 @@ class _SampleChain:
         self.next_due_s = self.next_sample_s - tolerance_s  # the comparison physics_step makes
         self.latest = Wrench(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.physics_step: Callable[..., None] = _compile_physics_step(
-            channels, external, t0_s, period_s, tolerance_s).__get__(self)
+            channels, dict(zip(undriven, self.undriven_blocks)), external, t0_s, period_s, tolerance_s).__get__(self)
 
 
 def _constant(value: float) -> str:
@@ -161,17 +165,17 @@ def _constant(value: float) -> str:
     return f"({text})" if text.startswith("-") else text
 
 
-def _compile_physics_step(channels: list[_DrivenChannel], external: list[float], t0_s: float, period_s: float,
-                          tolerance_s: float) -> Callable[..., None]:
+def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[int, list[float]], external: list[float],
+                          t0_s: float, period_s: float, tolerance_s: float) -> Callable[..., None]:
     """Generate ``physics_step(self, t_s, on_grid=True)`` for one sensor: its driven channels written out.
 
     The loops over channels and filter sections, and the tuple unpacking that feeds them, cost
     more than the arithmetic (as for the plants, ``sim_backends.plant._compile_step``). Written
     out with the constants in (``repr`` of every float, so the same values exactly) and the
     operations in the same order as the chain describes them, the samples are the same bit for
-    bit. The objects a sample reads (plants, filter states, noise, the external force) are the
-    generated function's closure: the same lists, updated in place by the world, ``tare`` and
-    ``SimForceSensor._refill_blocks``.
+    bit. The objects a sample reads (plants, filter states, noise, the undriven outputs, the
+    external force) are the generated function's closure: the same lists, updated in place by the
+    world, ``tare`` and ``SimForceSensor._refill_blocks``.
     """
     c = _constant
     names: list[str] = ["external"]
@@ -188,8 +192,6 @@ def _compile_physics_step(channels: list[_DrivenChannel], external: list[float],
         "        self.refill()",
         "        row = 0",
         "    self.block_row = row + 1",
-        "    values = self.const_block[row]  # undriven channels are final here; driven ones are overwritten",
-        "    values[0] = t_s",
         "    saturated = self.saturated_ahead[row]",
         "    if saturated:",
         '        self.count("saturated", saturated)',
@@ -219,9 +221,17 @@ def _compile_physics_step(channels: list[_DrivenChannel], external: list[float],
             f"    if raw > {c(ch.limit)} or raw < {c(-ch.limit)}:",
             '        self.count("saturated")',
             f"        raw = {c(ch.limit)} if raw > 0 else {c(-ch.limit)}",
-            f"    values[{i + 1}] = _floor(raw / {c(ch.resolution)} + 0.5) * {c(ch.resolution)} - offset[{i}]",
+            f"    {WRENCH_AXES[i]} = _floor(raw / {c(ch.resolution)} + 0.5) * {c(ch.resolution)} - offset[{i}]",
         ]
-    lines.append("    self.latest = _new_wrench(Wrench, values)  # a copy: the row belongs to the block")
+    fields = []
+    for i, axis in enumerate(WRENCH_AXES):
+        if i in undriven_blocks:
+            names.append(f"{axis}_block")
+            objects.append(undriven_blocks[i])
+            fields.append(f"{axis}_block[row]")
+        else:
+            fields.append(axis)
+    lines.append(f"    self.latest = _new_wrench(Wrench, (t_s, {', '.join(fields)}))")
     source = "\n".join([f"def make({', '.join(names)}):", "  def physics_step(self, t_s, on_grid=True):",
                         *("  " + line for line in lines), "  return physics_step"])
     namespace: dict[str, Any] = {"_floor": _floor, "_new_wrench": _new_wrench, "Wrench": Wrench}
@@ -272,7 +282,7 @@ class SimForceSensor(ForceSensor):
                            [])
             for i in self._driven
         ]
-        self._chain = _SampleChain(channels, body.external_force_n, self._refill_blocks, self.count,
+        self._chain = _SampleChain(channels, self._undriven, body.external_force_n, self._refill_blocks, self.count,
                                    self.world.time_s, period_s, 1e-9 * self.world.physics_dt_s)
         self.world.add_physics_listener(self._chain)
         # Injected faults (drivers.faults, sensor kinds) act on the readings, after the signal chain.
@@ -295,11 +305,11 @@ class SimForceSensor(ForceSensor):
         raw = (np.asarray(self._constant_truth) + np.asarray(self.config.bias))[undriven] + noise[:, undriven]
         limit = np.asarray(self.rated_range)[undriven]
         chain.saturated_ahead = (np.abs(raw) >= limit).sum(axis=1).tolist()  # driven channels are counted per sample
-        outputs = np.zeros((_BLOCK, 7))  # column 0: the timestamp's slot
-        outputs[:, [i + 1 for i in undriven]] = self._clip_and_quantize(raw, undriven) - np.asarray(chain.offset)[undriven]
+        outputs = self._clip_and_quantize(raw, undriven) - np.asarray(chain.offset)[undriven]
+        for block, column in zip(chain.undriven_blocks, outputs.T):
+            block[:] = column.tolist()
         for ch in chain.channels:
             ch.noise[:] = noise[:, ch.index].tolist()
-        chain.const_block = outputs.tolist()
         chain.block_row = 0
 
     def _clip_and_quantize(self, raw: np.ndarray, channels: list[int]) -> np.ndarray:
