@@ -187,16 +187,27 @@ class SimWorld(Simulator):
         if dt_s != last_dt:
             n = self._substeps(dt_s)
         h = self.physics_dt_s
-        axes = self._plant_efforts
-        listeners = self._listener_steps
-        update_interactions = self._update_interactions
+        heart = self.heart
+        tissue, tissue_plant = self.tissue, self._tissue_plant
+        operator, operator_plant = self.operator, self._operator_plant
         for _ in range(n):
             steps = self._steps = self._steps + 1
             t = steps * h
-            for step, efforts, i in axes:
+            for step, efforts, i in self._plant_efforts:
                 step(efforts[i])
-            update_interactions(t, h)
-            for physics_step in listeners:
+            # _update_interactions(t, h), written out (h > 0 here): it runs every physics step, and
+            # the call costs about as much as the body. Keep the two in step.
+            x_e, v_e = heart.position_velocity(t)
+            self.heart_position_m = x_e
+            self.heart_velocity_m_s = v_e
+            if tissue_plant is not None:
+                self._tissue_force_vector[self.heart_axis] = -tissue.step(  # type: ignore[union-attr]
+                    tissue_plant.position_m, tissue_plant.velocity_m_s, x_e, v_e, h)  # the tissue pushes the tool back
+            if operator_plant is not None:
+                self._operator_force_vector[self.operator_axis] = operator.step(  # type: ignore[union-attr]
+                    t, operator_plant.position_m, operator_plant.velocity_m_s, operator_plant.acceleration_m_s2
+                )
+            for physics_step in self._listener_steps:
                 physics_step(t)
             self.now_s = t
 
