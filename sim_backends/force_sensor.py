@@ -136,7 +136,7 @@ class _SampleChain:
                  "physics_step")
 
     def __init__(self, channels: list[_DrivenChannel], undriven: list[int], external: list[float], refill: Any,
-                 count: Any, t0_s: float, period_s: float, tolerance_s: float) -> None:
+                 count: Any, t0_s: float, period_s: float, tolerance_s: float, every_physics_step: bool = False) -> None:
         self.channels = channels
         self.undriven = undriven  # fx..tz indices of the channels computed ahead
         self.external = external  # the world-frame force on the tool; the world updates it in place
@@ -148,6 +148,8 @@ class _SampleChain:
         self.count = count
         # Sample k is due at t0 + k * period, computed from k so that rounding never accumulates.
         # (t0, period and tolerance are written into physics_step as constants: set here only.)
+        # every_physics_step: the grid is the world's physics grid from its start, so every on-grid
+        # call is due; physics_step then skips the comparison and leaves this bookkeeping alone.
         self.t0_s = t0_s
         self.period_s = period_s
         self.samples_taken = 0
@@ -156,7 +158,8 @@ class _SampleChain:
         self.next_due_s = self.next_sample_s - tolerance_s  # the comparison physics_step makes
         self.latest = Wrench(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.physics_step: Callable[..., None] = _compile_physics_step(
-            channels, dict(zip(undriven, self.undriven_blocks)), external, t0_s, period_s, tolerance_s).__get__(self)
+            channels, dict(zip(undriven, self.undriven_blocks)), external, t0_s, period_s, tolerance_s,
+            every_physics_step).__get__(self)
 
 
 def _constant(value: float) -> str:
@@ -166,7 +169,7 @@ def _constant(value: float) -> str:
 
 
 def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[int, list[float]], external: list[float],
-                          t0_s: float, period_s: float, tolerance_s: float) -> Callable[..., None]:
+                          t0_s: float, period_s: float, tolerance_s: float, every_physics_step: bool) -> Callable[..., None]:
     """Generate ``physics_step(self, t_s, on_grid=True)`` for one sensor: its driven channels written out.
 
     The loops over channels and filter sections, and the tuple unpacking that feeds them, cost
@@ -180,13 +183,15 @@ def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[
     c = _constant
     names: list[str] = ["external"]
     objects: list[Any] = [external]
-    lines = [
+    lines = [] if every_physics_step else [
         "    if on_grid:",
         "        if t_s < self.next_due_s:",
         "            return",
         "        taken = self.samples_taken = self.samples_taken + 1",
         f"        next_s = self.next_sample_s = {c(t0_s)} + (taken + 1) * {c(period_s)}",
         f"        self.next_due_s = next_s - {c(tolerance_s)}",
+    ]
+    lines += [
         "    row = self.block_row",
         f"    if row >= {_BLOCK}:",
         "        self.refill()",
@@ -282,8 +287,12 @@ class SimForceSensor(ForceSensor):
                            [])
             for i in self._driven
         ]
+        # Sampling at the physics rate from the world's start, sample k is due at physics step k
+        # (t0 = 0, the same period, k * period - tolerance < k * period = the step's time): every
+        # physics step takes one, and the per-sample comparison can go.
+        every_physics_step = period_s == self.world.physics_dt_s and self.world.time_s == 0.0
         self._chain = _SampleChain(channels, self._undriven, body.external_force_n, self._refill_blocks, self.count,
-                                   self.world.time_s, period_s, 1e-9 * self.world.physics_dt_s)
+                                   self.world.time_s, period_s, 1e-9 * self.world.physics_dt_s, every_physics_step)
         self.world.add_physics_listener(self._chain)
         # Injected faults (drivers.faults, sensor kinds) act on the readings, after the signal chain.
         self._faults = [f for f in resources.get("faults", {}).get(name, ()) if f.scope == "sensor"]
