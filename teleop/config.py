@@ -119,6 +119,9 @@ class SafetyConfig(Strict):
     """The safety supervisor (``teleop.safety``): limits, detection thresholds, the safe reaction."""
 
     enabled: bool = True
+    check_rate_hz: float = Field(
+        1000.0, gt=0.0, description="the full checks run at this rate at most; what the controller uses is checked for "
+                                    "NaN every cycle, and the limits on references and forces hold every cycle")
     force_limit_n: float | None = Field(
         5.5, gt=0.0, description="cap on the force commanded into the tissue, k_f f_h (scenario 1: tissue damage above 5.5 N)")
     tissue_force_limit_n: float = Field(5.5, gt=0.0, description="a measured tissue force f_e above this is a fault")

@@ -116,8 +116,12 @@ class Supervisor:
         self._master_lo, self._master_hi = (float(v) for v in master.position_limits_m[self._master_axis])
         #: cycles in which a reference was held at its workspace edge
         self.limit_hits = 0
+        self._full_check_every = max(1, round(1.0 / (config.check_rate_hz * period_s)))
+        self._next_full_check = 0
+        check_period_s = period_s * self._full_check_every
+        #: consecutive full checks with a bit-identical force that make a stuck sensor
         self._stuck_cycles = (None if config.stuck_window_s is None
-                              else max(2, math.ceil(config.stuck_window_s / period_s)))
+                              else max(2, math.ceil(config.stuck_window_s / check_period_s - 1e-9)))
         self._effort_cycles = max(1, math.ceil(config.max_effort_saturated_s / period_s))
         # CAN devices: their link's counters and heartbeat times are watched too
         self._devices = dict(devices or {})
@@ -135,9 +139,6 @@ class Supervisor:
         self._max_velocity = config.max_reference_velocity_m_s
         self._max_velocity_change = config.max_reference_acceleration_m_s2 * period_s
         self._pids = controller.switched_pids
-        # device reports (faults, CAN counters, heartbeats) are looked at once per millisecond at most
-        self._slow_every = max(1, round(1e-3 / period_s))
-        self._next_slow_cycle = 0
         self.state = SafetyState.OK
         self.faults: list[SafetyFault] = []
         self._logged: set[tuple[str, str]] = set()
@@ -170,11 +171,18 @@ class Supervisor:
               slave_wrench: Wrench, heart: TrackedPosition | None) -> bool:
         """Look at this cycle's readings; latch on a fault. Returns whether the supervisor is tripped.
 
-        This runs every control cycle (10 kHz in the paper's simulation), so the common case is a
-        handful of comparisons: one sum is finite exactly when every value is (the readings are far
-        below overflow), the oldest timestamp says whether anything is stale, and only a failed test
+        Every cycle, the values the controller is about to use must be finite (so a NaN never
+        enters a reference model); the full checks run at ``check_rate_hz`` at most (every cycle
+        at 1 kHz, every 10th in the paper's 10 kHz simulation). Their common case is a handful of
+        comparisons: one sum is finite exactly when every value is (the readings are far below
+        overflow), the oldest timestamp says whether anything is stale, and only a failed test
         looks closer to say which reading it was.
         """
+        if cycle < self._next_full_check and _isfinite(
+                master_wrench[self._force_field] + slave_wrench[self._force_field] + master[1][self._master_axis]
+                + slave[1][self._slave_axis] + (heart[1][0] if heart is not None else 0.0)):
+            return self.state is not SafetyState.OK
+        self._next_full_check = cycle + self._full_check_every
         stamp_m, positions_m, velocities_m = master
         stamp_s, positions_s, velocities_s = slave
         total = sum(positions_m) + sum(velocities_m) + sum(positions_s) + sum(velocities_s) + sum(master_wrench) + sum(slave_wrench)
@@ -200,9 +208,7 @@ class Supervisor:
         if self._stuck_cycles is not None:
             self._check_stuck(t_s, cycle, f_h, f_e, velocities_m[self._master_axis])
         self._last_slave_force, self._last_master_force = f_e, f_h
-        if cycle >= self._next_slow_cycle:
-            self._next_slow_cycle = cycle + self._slow_every
-            self._check_devices(t_s, cycle)
+        self._check_devices(t_s, cycle)
         return self.state is not SafetyState.OK
 
     def _diagnose_readings(self, t_s: float, cycle: int, *readings: Any) -> None:
@@ -230,7 +236,7 @@ class Supervisor:
                         f"tissue force {f_e:.3f} N above the limit {self._tissue_force_limit_n:g} N", t_s, cycle)
 
     def _check_devices(self, t_s: float, cycle: int) -> None:
-        """What devices report about themselves: faults, CAN counters, heartbeats (every ``_slow_every`` cycles)."""
+        """What devices report about themselves: faults, CAN counters, heartbeats."""
         for name, device in self._devices.items():
             count = device.fault_count
             if count != self._device_faults_seen[name]:
@@ -246,14 +252,14 @@ class Supervisor:
             self._slave_same += 1
             if self._slave_same >= self._stuck_cycles:  # type: ignore[operator]
                 self._fault("sensor_stuck", self.slave_sensor.name, f"f_e has read exactly {f_e!r} N for "
-                            f"{self._slave_same} cycles in contact with the moving heart", t_s, cycle)
+                            f"{self._slave_same} checks in contact with the moving heart", t_s, cycle)
         else:
             self._slave_same = 0
         if abs(master_speed) > self.config.stuck_min_speed_m_s and f_h == self._last_master_force:
             self._master_same += 1
             if self._master_same >= self._stuck_cycles:  # type: ignore[operator]
                 self._fault("sensor_stuck", self.master_sensor.name, f"f_h has read exactly {f_h!r} N for "
-                            f"{self._master_same} cycles while the handle moves", t_s, cycle)
+                            f"{self._master_same} checks while the handle moves", t_s, cycle)
         else:
             self._master_same = 0
 

@@ -39,6 +39,9 @@ from teleop.safety import SafetyFault, Supervisor
 from teleop.telemetry import TelemetryWriter
 
 
+_SPIN_S = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
+
+
 @dataclass
 class RunResult:
     cycles: int
@@ -253,13 +256,19 @@ class Service:
                 if wall_clock:
                     now = time.perf_counter()
                     if now < deadline:
-                        time.sleep(max(0.0, deadline - now - 50e-6))
+                        # sleep overshoots by ~0.1 ms here (more under load): sleep short, spin the rest
+                        time.sleep(max(0.0, deadline - now - _SPIN_S))
                         while time.perf_counter() < deadline:
                             pass
-                    late = time.perf_counter() - deadline
+                    now = time.perf_counter()
+                    late = now - deadline
                     result.lateness_s.append(late)
                     if late > period:
+                        # An overrun (this cycle started more than a period late): count it and
+                        # keep the period from now, as ros2_control's loop does, rather than
+                        # running the lost cycles back to back on stale timing.
                         result.late_cycles += 1
+                        deadline = now
                     deadline += period
                 t = k * period
                 if sync is not None:

@@ -129,3 +129,77 @@ def test_a_fault_in_contact_latches_and_the_retreat_is_smooth_and_ends_clear(nam
     assert start - previous == pytest.approx(safety.retreat_distance_m, abs=1e-12)  # ends the retreat distance away
     supervisor._fault("stale", "master", "a second fault", n * dt, n)
     assert supervisor.state is SafetyState.RETREAT and len(supervisor.faults) == 2  # latched: logged, no new reaction
+
+
+# -- detections that the fault configs do not exercise, and the operator's reset ---------------------
+def _readings(t: float, x_slave: float = 0.0, f_e: float = 0.0, f_h: float = 0.0):
+    return (RobotState(t, (0.0,), (0.0,)), RobotState(t, (x_slave,), (0.0,)), Wrench(t, f_h, 0, 0, 0, 0, 0),
+            Wrench(t, -f_e, 0, 0, 0, 0, 0), None)
+
+
+def _can_rig():
+    controller, _, safety = _rig("vcan_mva")
+    link = SimpleNamespace(heartbeat_rx_s=0.0, activated_s=0.0, node_id=2)
+    slave = SimpleNamespace(name="slave", axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0,
+                            counters={}, link=link)
+    sensor = dict(rated_range=(30.0,) * 6, fault_count=0)
+    can_master = SimpleNamespace(errors={"can0": 0})
+    supervisor = Supervisor(SafetyConfig(slave_workspace_m=WORKSPACE_M), controller, 1e-3,
+                            SimpleNamespace(name="master", axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0),
+                            slave, SimpleNamespace(name="master_ft", **sensor), SimpleNamespace(name="slave_ft", **sensor),
+                            devices={"slave": slave}, can_master=can_master)
+    return controller, supervisor, slave, can_master
+
+
+def test_bus_errors_and_corrupted_frames_are_detected_and_named():
+    _, supervisor, slave, can_master = _can_rig()
+    assert not supervisor.check(0.0, 0, *_readings(0.0))
+    slave.counters["tx_error"] = 1
+    assert supervisor.check(0.001, 1, *_readings(0.001))
+    assert [(f.kind, f.device) for f in supervisor.faults] == [("bus_error", "slave")]
+    can_master.errors["can0"] = 2
+    slave.counters["rx_corrupted"] = 1
+    supervisor.check(0.002, 2, *_readings(0.002))
+    assert [(f.kind, f.device) for f in supervisor.faults][1:] == [("frames_rejected", "slave"), ("bus_error", "bus can0")]
+
+
+@pytest.mark.parametrize("readings, kind", [
+    (dict(x_slave=0.08), "workspace"),
+    (dict(f_e=6.0), "tissue_force"),
+    (dict(f_e=31.0), "sensor_saturated"),
+])
+def test_limits_on_the_measured_slave_are_faults(readings, kind):
+    _, supervisor, _, _ = _can_rig()
+    supervisor.check(0.0, 0, *_readings(0.0))
+    supervisor.check(0.001, 1, *_readings(0.001, **readings))
+    assert supervisor.faults and supervisor.faults[0].kind == kind
+    assert supervisor.state is SafetyState.HOLD  # out of contact: hold
+
+
+def test_a_node_without_heartbeat_is_silent():
+    _, supervisor, slave, _ = _can_rig()
+    supervisor.check(0.29, 290, *_readings(0.29))
+    assert not supervisor.faults
+    supervisor.check(0.31, 310, *_readings(0.31))
+    assert [(f.kind, f.device) for f in supervisor.faults] == [("node_silent", "slave")]
+
+
+def test_a_saturated_pid_is_a_fault_after_its_time():
+    controller, supervisor, _, _ = _can_rig()
+    controller.switched_pids[1].saturated = True
+    for k in range(50):
+        supervisor.after_update(k * 1e-3, k)
+        assert supervisor.faults == [] if k < 49 else supervisor.faults[0].kind == "effort_saturated"
+
+
+def test_the_fault_latches_until_the_operator_resets_and_then_teleoperation_resumes():
+    controller, supervisor, _, _ = _can_rig()
+    controller.switched.set_contact(True)
+    supervisor.check(0.0, 0, *_readings(0.0, f_e=math.nan))
+    assert supervisor.state is SafetyState.RETREAT and supervisor.faults[0].kind == "non_finite"
+    for k in range(1, 100):  # the fault is gone (a live, changing force), the latch stays
+        assert supervisor.check(k * 1e-3, k, *_readings(k * 1e-3, f_e=0.5 + 1e-3 * k))
+    supervisor.reset()
+    assert supervisor.state is SafetyState.OK and not controller.switched.in_contact
+    assert len(supervisor.faults) == 1  # the log is kept
+    assert not supervisor.check(0.1, 100, *_readings(0.1))
