@@ -69,6 +69,24 @@ def main() -> None:
         "controller update": _best_us(lambda: s.controller.update(0.0, *states)),
         "write 2 commands": _best_us(lambda: (s.master.write_command(commands[0]), s.slave.write_command(commands[1]))),
     }
+    if s.supervisor is not None:
+        cycle = [0]
+
+        def supervise() -> None:  # a full check every check_rate_hz, the NaN guard in between, as in a run
+            cycle[0] += 1
+            s.supervisor.check(0.0, cycle[0], *states)
+            s.supervisor.after_update(0.0, cycle[0])
+
+        parts["safety supervisor"] = _best_us(supervise)
+    if s.can_master is not None:
+        def can_cycle() -> None:  # the bus traffic of one cycle: SYNC, the nodes answer, the reads drain
+            s.can_master.sync()
+            s.firmware.poll()
+            s.master.read_state(), s.slave.read_state(), s.master_sensor.read_wrench(), s.slave_sensor.read_wrench()
+            if s.heart_tracker:
+                s.heart_tracker.read_position()
+
+        parts["SYNC, nodes answer, proxies read (CAN)"] = _best_us(can_cycle, calls=2000)
     if s.world is not None:
         parts["world step (plants, tissue, operator, sensors)"] = _best_us(lambda: s.world.step(period))
     service.shutdown()

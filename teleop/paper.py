@@ -221,9 +221,16 @@ def comparison_table(metrics: Mapping[str, Any], scenario: str | os.PathLike[str
         p = paper.get(key, math.nan)
         lines.append(f"| {label} | {_fmt(r, kind)} | {_fmt(p, kind)} | {_compare(r, p, kind)} |")
     known = {k for k, _, _ in _ROWS}
-    for key in run:
-        if key not in known:
-            lines.append(f"| {key} | {_fmt(run[key], '')} | — |  |")
+    for key, value in metrics.items():
+        if key in known:
+            continue
+        if isinstance(value, str):
+            shown = value
+        elif isinstance(value, (list, tuple)):  # the safety report's fault records
+            shown = f"{len(value)} (in metrics.json)"
+        else:
+            shown = _fmt(run[key], "")
+        lines.append(f"| {key} | {shown} | — |  |")
     return "\n".join(lines)
 
 
