@@ -48,8 +48,9 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -98,8 +99,12 @@ class Supervisor:
 
     def __init__(self, config: SafetyConfig, controller: Any, period_s: float, master: Robot, slave: Robot,
                  master_sensor: ForceSensor, slave_sensor: ForceSensor, heart_tracker: MotionTracker | None = None,
-                 devices: Mapping[str, Device] | None = None, can_master: Any = None) -> None:
+                 devices: Mapping[str, Device] | None = None, can_master: Any = None,
+                 clock: Callable[[], float] | None = None) -> None:
         self.config = config
+        #: the devices' clock, which their readings' timestamps and heartbeat times are on: the
+        #: simulated world's time in a simulation, the wall clock (time.time) on hardware
+        self.clock: Callable[[], float] = clock or time.time
         self.controller = controller
         self.period_s = period_s
         self.master, self.slave = master, slave
@@ -190,8 +195,9 @@ class Supervisor:
         if heart is not None:
             total += sum(heart[1])
             oldest = min(oldest, heart[0])
-        if not _isfinite(total) or t_s - oldest > self._staleness_limit_s:
-            self._diagnose_readings(t_s, cycle, master, slave, master_wrench, slave_wrench, heart)
+        now = self.clock()
+        if not _isfinite(total) or now - oldest > self._staleness_limit_s:
+            self._diagnose_readings(t_s, now, cycle, master, slave, master_wrench, slave_wrench, heart)
         i_f = self._force_field
         f_h = master_wrench[i_f]
         f_e = -slave_wrench[i_f]
@@ -208,10 +214,10 @@ class Supervisor:
         if self._stuck_cycles is not None:
             self._check_stuck(t_s, cycle, f_h, f_e, velocities_m[self._master_axis])
         self._last_slave_force, self._last_master_force = f_e, f_h
-        self._check_devices(t_s, cycle)
+        self._check_devices(t_s, now, cycle)
         return self.state is not SafetyState.OK
 
-    def _diagnose_readings(self, t_s: float, cycle: int, *readings: Any) -> None:
+    def _diagnose_readings(self, t_s: float, now: float, cycle: int, *readings: Any) -> None:
         names = (self.master.name, self.slave.name, self.master_sensor.name, self.slave_sensor.name,
                  self.heart_tracker.name if self.heart_tracker is not None else "heart_tracker")
         for name, reading in zip(names, readings):
@@ -221,8 +227,8 @@ class Supervisor:
             if not all(_isfinite(v) for v in values):
                 self._fault("non_finite", name, f"reading {tuple(reading)} has a NaN or infinite value", t_s, cycle)
                 self._unusable.add(name)
-            elif t_s - reading[0] > self._staleness_limit_s:
-                self._fault("stale", name, f"latest reading is from {reading[0]:.4f} s, {1e3 * (t_s - reading[0]):.1f} ms "
+            elif now - reading[0] > self._staleness_limit_s:
+                self._fault("stale", name, f"latest reading is from {reading[0]:.4f} s, {1e3 * (now - reading[0]):.1f} ms "
                                            f"old (limit {1e3 * self._staleness_limit_s:g} ms)", t_s, cycle)
                 self._unusable.add(name)
 
@@ -235,7 +241,7 @@ class Supervisor:
             self._fault("tissue_force", self.slave_sensor.name,
                         f"tissue force {f_e:.3f} N above the limit {self._tissue_force_limit_n:g} N", t_s, cycle)
 
-    def _check_devices(self, t_s: float, cycle: int) -> None:
+    def _check_devices(self, t_s: float, now: float, cycle: int) -> None:
         """What devices report about themselves: faults, CAN counters, heartbeats."""
         for name, device in self._devices.items():
             count = device.fault_count
@@ -244,7 +250,7 @@ class Supervisor:
                 self._device_faults_seen[name] = count
                 self._fault("device_fault", name, f"{fault.kind}: {fault.message}", t_s, cycle)
         if self._can_devices:
-            self._check_can(t_s, cycle)
+            self._check_can(t_s, now, cycle)
 
     def _check_stuck(self, t_s: float, cycle: int, f_h: float, f_e: float, master_speed: float) -> None:
         # The slave's force must change while it touches a beating heart; the master's while the handle moves.
@@ -270,7 +276,7 @@ class Supervisor:
                 self._fault("sensor_jump", sensor.name, f"force went from {last:.3f} N to {value:.3f} N in one cycle "
                             f"(limit {self._max_force_step_n:g} N)", t_s, cycle)
 
-    def _check_can(self, t_s: float, cycle: int) -> None:
+    def _check_can(self, t_s: float, now: float, cycle: int) -> None:
         cfg = self.config
         for name, device in self._can_devices:
             counters = device.counters
@@ -296,7 +302,7 @@ class Supervisor:
                 self._tx_errors_seen[name] = tx_errors
             link = device.link
             heard_s = link.heartbeat_rx_s if link.heartbeat_rx_s is not None else link.activated_s
-            if heard_s is not None and t_s - heard_s > cfg.node_silent_s:
+            if heard_s is not None and now - heard_s > cfg.node_silent_s:
                 self._fault("node_silent", name, f"no heartbeat from node {link.node_id} since {heard_s:.4f} s", t_s, cycle)
         if self._can_master is not None:
             for bus, errors in self._can_master.errors.items():

@@ -185,7 +185,8 @@ class Service:
         if self.run_config.safety.enabled:
             self.supervisor = Supervisor(
                 self.run_config.safety, self.controller, self.run_config.controller.period_s, self.master, self.slave,
-                self.master_sensor, self.slave_sensor, self.heart_tracker, self.devices, self.can_master)
+                self.master_sensor, self.slave_sensor, self.heart_tracker, self.devices, self.can_master,
+                clock=(lambda: world.time_s) if (world := self.world) is not None else None)
 
     def shutdown(self) -> None:
         """Shut down in reverse order. Deactivating a CAN robot sends it a zero command; the firmware

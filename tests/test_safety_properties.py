@@ -42,7 +42,7 @@ def _rig(name: str, force_limit_n: float | None = 5.5) -> tuple[Controller, Supe
     sensor = dict(rated_range=(1e9,) * 6, fault_count=0)
     supervisor = Supervisor(safety, controller, ctl.period_s, SimpleNamespace(name="master", **robot),
                             SimpleNamespace(name="slave", **robot), SimpleNamespace(name="master_ft", **sensor),
-                            SimpleNamespace(name="slave_ft", **sensor))
+                            SimpleNamespace(name="slave_ft", **sensor), clock=lambda: 0.0)
     return controller, supervisor, safety
 
 
@@ -132,7 +132,11 @@ def test_a_fault_in_contact_latches_and_the_retreat_is_smooth_and_ends_clear(nam
 
 
 # -- detections that the fault configs do not exercise, and the operator's reset ---------------------
+NOW_S = [0.0]  # the devices' clock in these tests: the time of the latest readings
+
+
 def _readings(t: float, x_slave: float = 0.0, f_e: float = 0.0, f_h: float = 0.0):
+    NOW_S[0] = t
     return (RobotState(t, (0.0,), (0.0,)), RobotState(t, (x_slave,), (0.0,)), Wrench(t, f_h, 0, 0, 0, 0, 0),
             Wrench(t, -f_e, 0, 0, 0, 0, 0), None)
 
@@ -147,7 +151,7 @@ def _can_rig():
     supervisor = Supervisor(SafetyConfig(slave_workspace_m=WORKSPACE_M), controller, 1e-3,
                             SimpleNamespace(name="master", axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0),
                             slave, SimpleNamespace(name="master_ft", **sensor), SimpleNamespace(name="slave_ft", **sensor),
-                            devices={"slave": slave}, can_master=can_master)
+                            devices={"slave": slave}, can_master=can_master, clock=lambda: NOW_S[0])
     return controller, supervisor, slave, can_master
 
 
@@ -203,3 +207,15 @@ def test_the_fault_latches_until_the_operator_resets_and_then_teleoperation_resu
     assert supervisor.state is SafetyState.OK and not controller.switched.in_contact
     assert len(supervisor.faults) == 1  # the log is kept
     assert not supervisor.check(0.1, 100, *_readings(0.1))
+
+
+def test_a_reading_older_than_the_staleness_limit_on_the_devices_clock_is_a_fault():
+    _, supervisor, _, _ = _can_rig()
+    master, slave, master_wrench, slave_wrench, _ = _readings(0.0)
+    NOW_S[0] = 0.004
+    assert not supervisor.check(0.004, 4, master, slave, master_wrench, slave_wrench, None)
+    NOW_S[0] = 0.0051
+    assert supervisor.check(0.0051, 5, master, slave, master_wrench, slave_wrench, None)
+    assert {(f.kind, f.device) for f in supervisor.faults} == {("stale", "master"), ("stale", "slave"),
+                                                                ("stale", "master_ft"), ("stale", "slave_ft")}
+    assert supervisor.zero_effort() == (True, True)  # no usable state: no effort
