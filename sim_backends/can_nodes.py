@@ -37,7 +37,13 @@ proxy that waits for a reply (``CanForceSensor.tare``) run the nodes meanwhile.
 All simulated nodes on one bus share one bus endpoint (``SimFirmware.port``), for speed: python-can's
 virtual bus copies every frame once per endpoint, and the nodes never listen to each other.
 A node built directly on a ``BusConfig`` opens (and owns) an endpoint of its own instead, as a real
-node is a separate controller. A node's clock is its device's world time when it has a ``world``
+node is a separate controller.
+
+The controller service does not use this API directly (``teleop`` never imports ``sim_backends``):
+it builds ``SimFirmwareBackend``, backend ``sim.can_firmware``, through the registry, one node per
+device on a virtual bus. A node also injects the frame and node faults it is given
+(``drivers.faults``: drop, delay, corrupt, duplicate with a seeded probability; silence), on its
+transmit path, where a failing node or cable would act. A node's clock is its device's world time when it has a ``world``
 (simulated devices), else ``time.time``.
 """
 

@@ -14,6 +14,8 @@ What the sensor reports, per axis, each sample (the order is the signal chain's)
 5. quantization at the output resolution (one count).
 
 Samples are taken every ``1 / sample_rate_hz`` on the world's physics steps and held between.
+Injected sensor faults (``drivers.faults``: freeze, saturate, nan, bias_jump; the run's ``faults:``
+list, passed in ``resources["faults"]``) act on the readings, after the signal chain.
 
 Defaults are the vendors' published figures for the named calibration, rounded: check your
 unit's calibration sheet and override in YAML.

@@ -150,7 +150,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         return EXIT_RUNTIME
     finally:
         _write_health(service, out / "health.json")
-        service.shutdown()
+        try:
+            service.shutdown()
+        except Exception as exc:  # noqa: BLE001 - every step ran; report the first failure, keep the run's result
+            print(f"shutdown incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
     _write_safety(result, loaded, out / "safety.json")

@@ -321,19 +321,19 @@ class Supervisor:
         v_m, v_s = master_model.velocity_m_s, slave_model.velocity_m_s
         v_max = self._max_velocity
         if not (-v_max <= v_m <= v_max and -v_max <= v_s <= v_max):
-            for role, model in (("master", switched.master), ("slave", switched.slave)):
+            for role, model, robot in (("master", switched.master, self.master), ("slave", switched.slave, self.slave)):
                 v = model.velocity_m_s
                 if not -v_max <= v <= v_max:
-                    self._fault("reference_velocity", role, f"{role} reference velocity {v:.4f} m/s beyond "
+                    self._fault("reference_velocity", robot.name, f"{role} reference velocity {v:.4f} m/s beyond "
                                 f"{v_max:g} m/s (clamped)", t_s, cycle)
                     model.velocity_m_s = v_max if v > 0 else -v_max
             v_m, v_s = switched.master.velocity_m_s, switched.slave.velocity_m_s
         dv_max = self._max_velocity_change
         dv_m, dv_s = v_m - self._last_master_velocity, v_s - self._last_slave_velocity
         if not (-dv_max <= dv_m <= dv_max and -dv_max <= dv_s <= dv_max) and cycle > 0:
-            for role, dv in (("master", dv_m), ("slave", dv_s)):
+            for role, dv, robot in (("master", dv_m, self.master), ("slave", dv_s, self.slave)):
                 if not -dv_max <= dv <= dv_max:
-                    self._fault("reference_acceleration", role, f"{role} reference acceleration {dv / self.period_s:.1f} "
+                    self._fault("reference_acceleration", robot.name, f"{role} reference acceleration {dv / self.period_s:.1f} "
                                 f"m/s^2 beyond {self.config.max_reference_acceleration_m_s2:g} m/s^2", t_s, cycle)
         self._last_master_velocity, self._last_slave_velocity = v_m, v_s
         pid_m, pid_s = self._pids
