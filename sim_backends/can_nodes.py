@@ -137,7 +137,7 @@ class SimNode:
         self._tx_counter = CounterSource()
         self._next_heartbeat_s: float | None = None
         # injected frame and node faults (drivers.faults), each frame drawn from a seeded generator
-        self._faults = tuple(f for f in faults if f.scope in ("frame", "node"))
+        self._injected_faults = tuple(f for f in faults if f.scope in ("frame", "node"))
         self._rng = random.Random(f"{seed}:{node_id}")
         self._delayed: list[tuple[float, can.Message]] = []
         self._heartbeat = self.protocol.spec(catalog.heartbeat_frame(self.layout))
@@ -189,7 +189,7 @@ class SimNode:
             self.counters["tx_nonfinite"] += 1  # the host sees the data go stale
             return
         self.counters["tx_saturated"] += saturated
-        if self._faults and self._inject(message):
+        if self._injected_faults and self._inject(message):
             return
         self._transmit(message)
 
@@ -204,7 +204,7 @@ class SimNode:
     def _inject(self, message: can.Message) -> bool:
         """Apply the active injected faults to an outgoing frame; True if they disposed of it."""
         now = self.clock()
-        for fault in self._faults:
+        for fault in self._injected_faults:
             if not fault.active(now):
                 continue
             kind = fault.kind

@@ -297,9 +297,9 @@ class SimForceSensor(ForceSensor):
                                    self.world.time_s, period_s, 1e-9 * self.world.physics_dt_s, every_physics_step)
         self.world.add_physics_listener(self._chain)
         # Injected faults (drivers.faults, sensor kinds) act on the readings, after the signal chain.
-        self._faults = [f for f in resources.get("faults", {}).get(name, ()) if f.scope == "sensor"]
+        self._injected_faults = [f for f in resources.get("faults", {}).get(name, ()) if f.scope == "sensor"]
         self._frozen: Wrench | None = None
-        if self._faults:
+        if self._injected_faults:
             self._read_wrench = self._read_faulty  # type: ignore[method-assign]
 
     # -- signal chain -------------------------------------------------------------------------
@@ -339,7 +339,7 @@ class SimForceSensor(ForceSensor):
         """``_read_wrench`` with the injected faults that are active now applied (in the order listed)."""
         wrench = self._chain.latest
         t = self.world.time_s
-        for fault in self._faults:
+        for fault in self._injected_faults:
             if not fault.active(t):
                 if fault.kind == "freeze":
                     self._frozen = None

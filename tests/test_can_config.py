@@ -141,3 +141,51 @@ def test_hardware_example_bus_loads_match_the_hand_calculation():
     assert loads["can0"].utilization == pytest.approx(can0, rel=1e-12)
     assert loads["can1"].utilization == pytest.approx(can1, rel=1e-12)
     assert (round(100 * can0, 1), round(100 * can1, 1)) == (36.2, 41.5)
+
+
+# -- extends: and faults: ---------------------------------------------------------------------------
+def test_extends_merges_mappings_over_the_base_and_replaces_the_rest(tmp_path):
+    (tmp_path / "child.yaml").write_text(
+        f"extends: {VCAN}\nname: child\nduration_s: 2.0\ncontroller: {{force_scale: 0.8}}\n"
+        "faults:\n  - {kind: drop, device: slave_sensor, at_s: 1.0, probability: 0.5}\n")
+    loaded = load_config(tmp_path / "child.yaml")
+    base = load_config(VCAN)
+    assert loaded.run.name == "child" and loaded.run.duration_s == 2.0
+    assert loaded.run.controller.force_scale == 0.8
+    assert loaded.run.controller.rate_hz == base.run.controller.rate_hz  # merged, not replaced
+    assert loaded.run.controller.slave == base.run.controller.slave
+    assert [f.kind for f in loaded.run.faults] == ["drop"]
+    assert "extends" not in loaded.raw
+
+
+def test_extends_a_missing_file_is_refused_at_extends(tmp_path):
+    (tmp_path / "child.yaml").write_text("extends: nowhere.yaml\nname: child\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "child.yaml")
+    assert [issue.path for issue in info.value.issues] == ["extends"]
+
+
+@pytest.mark.parametrize("fault, message", [
+    ("{kind: drop, device: nobody, at_s: 1.0}", "not under devices"),
+    ("{kind: freeze, device: slave_robot, at_s: 1.0}", "simulated force sensor"),
+    ("{kind: corrupt, device: slave_sensor, at_s: 2.0, until_s: 1.0}", "must be after at_s"),
+    ("{kind: nan, device: slave_sensor, at_s: 1.0, probability: 0.5}", "probability applies"),
+])
+def test_a_fault_that_cannot_happen_is_refused_naming_it(fault, message):
+    with pytest.raises(ConfigError) as info:
+        load_config(VCAN, [f"faults=[{fault}]"])
+    assert any(issue.path.startswith("faults.0") and message in issue.message for issue in info.value.issues), info.value
+
+
+def test_a_frame_fault_needs_a_device_behind_a_simulated_node():
+    with pytest.raises(ConfigError) as info:
+        load_config(ROOT / "configs" / "sim_mva.yaml", ["faults=[{kind: drop, device: slave_sensor, at_s: 1.0}]"])
+    [issue] = info.value.issues
+    assert issue.path == "faults.0.device" and "virtual bus" in issue.message
+    # a sensor fault on an in-process simulated sensor is fine
+    load_config(ROOT / "configs" / "sim_mva.yaml", ["faults=[{kind: nan, device: slave_sensor, at_s: 1.0}]"])
+
+
+def test_bus_load_of_a_config_without_can(capsys):
+    assert main(["bus-load", str(ROOT / "configs" / "sim_mva.yaml")]) == 0
+    assert "no device is on a CAN bus" in capsys.readouterr().out

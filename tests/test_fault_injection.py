@@ -72,3 +72,18 @@ def test_injected_fault_is_caught_and_the_slave_backs_away(kind, tmp_path, capsy
     slave = np.asarray(table["slave_position_x_m"])
     heart = np.asarray(table["truth_heart_position_m"])
     assert np.max(slave[last_second]) < np.min(heart[last_second])
+
+
+def test_a_nan_from_an_in_process_sensor_is_caught_in_its_cycle_and_never_reaches_the_models(tmp_path, capsys):
+    """Without a bus a NaN reaches the controller itself: the per-cycle guard must stop it there."""
+    code = main(["run", str(ROOT / "configs" / "sim_mva.yaml"), "--out", str(tmp_path), "--no-progress", "--no-plots",
+                 "--set", "duration_s=13", "--set", "faults=[{kind: nan, device: slave_sensor, at_s: 12.0}]"])
+    assert code == EXIT_SAFETY_FAULT
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    [injected] = metrics["injected_faults"]
+    assert injected["detected_as"] == "non_finite" and injected["latency_cycles"] == 0
+    table = load_telemetry(tmp_path / "telemetry.csv")
+    for column in ("slave_reference_x_m", "master_reference_x_m", "slave_effort_x", "master_effort_x"):
+        assert np.all(np.isfinite(np.asarray(table[column]))), column
+    assert metrics["safety_state"] == "retreat"
+    assert np.asarray(table["truth_tissue_force_n"])[-1000:].max() == 0.0  # clear of the heart by the end
