@@ -41,6 +41,14 @@ class HeartConfig(BaseModel):
     harmonics: list[Harmonic] = Field(default_factory=list)
     respiration: Respiration | None = None
 
+    @property
+    def peak_to_peak_bound_m(self) -> float:
+        """The surface's travel is at most this: each raised-cosine term ``A (1 - cos)`` spans 2 A."""
+        amplitudes = [self.amplitude_m, *(h.amplitude_m for h in self.harmonics)]
+        if self.respiration is not None:
+            amplitudes.append(self.respiration.amplitude_m)
+        return 2.0 * sum(amplitudes)
+
 
 class HeartMotion:
     """Position, velocity and acceleration of the undeformed heart surface, in closed form."""

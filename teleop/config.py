@@ -141,7 +141,7 @@ class SafetyConfig(Strict):
                                  "(a lost tare, a glitch): the tissue and the hand cannot move that fast; null: off")
     lost_frames_limit: int = Field(3, ge=0, description="more CAN frames lost or repeated than this within lost_frames_window_s is a fault")
     lost_frames_window_s: float = Field(0.1, gt=0.0)
-    node_silent_s: float = Field(0.3, gt=0.0, description="a CAN node with no frame at all (heartbeat included) this long is silent")
+    node_silent_s: float = Field(0.3, gt=0.0, description="a CAN node whose heartbeat has not come for this long is silent")
     retreat_distance_m: float = Field(
         0.015, gt=0.0, description="how far the slave backs away from the tissue on a fault in contact: more than the "
                                    "heart's peak-to-peak motion, so the heart cannot reach the tool")
@@ -313,6 +313,7 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
         from teleop.stability import check_rates  # late import: stability needs the parsed devices
 
         issues += check_rates(run, world, devices, simulated)
+        issues += _check_retreat(run, world)
         loads = _bus_loads(run, devices)
         issues += _check_bus_loads(loads, set(run.buses), warnings)
     if issues:
@@ -437,6 +438,17 @@ def _check_faults(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigI
                 issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated force sensor (sim.*): "
                                                 f"{fault.device!r} is not one"))
     return issues
+
+
+def _check_retreat(run: RunConfig, world: BaseModel | None) -> list[ConfigIssue]:
+    """A retreat must outrun the heart: back the slave away by more than the surface can travel
+    (known when the world simulates the heart)."""
+    travel = getattr(getattr(world, "heart", None), "peak_to_peak_bound_m", None)
+    distance = run.safety.retreat_distance_m
+    if not run.safety.enabled or travel is None or distance > travel:
+        return []
+    return [ConfigIssue("safety.retreat_distance_m", f"{distance:g} m does not clear the heart, whose surface travels up to "
+                                                     f"{travel:g} m: a retreat must back away farther than that")]
 
 
 def _bus_loads(run: RunConfig, devices: dict[str, BaseModel]) -> dict[str, BusLoad]:

@@ -189,3 +189,9 @@ def test_a_frame_fault_needs_a_device_behind_a_simulated_node():
 def test_bus_load_of_a_config_without_can(capsys):
     assert main(["bus-load", str(ROOT / "configs" / "sim_mva.yaml")]) == 0
     assert "no device is on a CAN bus" in capsys.readouterr().out
+
+
+def test_a_retreat_shorter_than_the_heart_travel_is_refused():
+    issues = _issues(["safety.retreat_distance_m=0.008"])  # the heart travels 2 x 5 mm
+    assert "safety.retreat_distance_m" in issues and "0.01" in issues["safety.retreat_distance_m"]
+    load_config(VCAN, ["safety.retreat_distance_m=0.008", "safety.enabled=false"])  # no supervisor, no retreat
