@@ -73,6 +73,9 @@ class SafetyState(enum.Enum):
     RETREAT = 2
 
 
+_OK = SafetyState.OK
+
+
 @dataclass(frozen=True)
 class SafetyFault:
     kind: str
@@ -164,8 +167,19 @@ class Supervisor:
         self._retreat_start_s = 0.0
 
     @property
+    def state(self) -> SafetyState:
+        return self._state
+
+    @state.setter
+    def state(self, state: SafetyState) -> None:
+        self._state = state
+        #: ``state.value``, kept as a plain int for the telemetry row (an enum's ``value`` is a
+        #: descriptor, which costs more than the rest of the row at 10 kHz)
+        self.state_code = state.value
+
+    @property
     def tripped(self) -> bool:
-        return self.state is not SafetyState.OK
+        return self._state is not _OK
 
     @property
     def first_fault(self) -> SafetyFault | None:
@@ -186,7 +200,7 @@ class Supervisor:
         if cycle < self._next_full_check and _isfinite(
                 master_wrench[self._force_field] + slave_wrench[self._force_field] + master[1][self._master_axis]
                 + slave[1][self._slave_axis] + (heart[1][0] if heart is not None else 0.0)):
-            return self.state is not SafetyState.OK
+            return self._state is not _OK
         self._next_full_check = cycle + self._full_check_every
         stamp_m, positions_m, velocities_m = master
         stamp_s, positions_s, velocities_s = slave
@@ -215,7 +229,7 @@ class Supervisor:
             self._check_stuck(t_s, cycle, f_h, f_e, velocities_m[self._master_axis])
         self._last_slave_force, self._last_master_force = f_e, f_h
         self._check_devices(t_s, now, cycle)
-        return self.state is not SafetyState.OK
+        return self._state is not _OK
 
     def _diagnose_readings(self, t_s: float, now: float, cycle: int, *readings: Any) -> None:
         names = (self.master.name, self.slave.name, self.master_sensor.name, self.slave_sensor.name,

@@ -300,7 +300,7 @@ class Service:
                     if truth is not None:
                         row += truth()
                     if supervisor is not None:
-                        row.append(supervisor.state.value)
+                        row.append(supervisor.state_code)
                     record(row)
                 if step_world is not None:
                     step_world(period)
