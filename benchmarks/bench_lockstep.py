@@ -43,10 +43,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for telemetry in (True, False):
             service = Service(loaded)
-            service.build()
-            service.start()
-            result = service.run(Path(tmp) / "telemetry.csv" if telemetry else None)
-            service.shutdown()
+            with service:
+                result = service.run(Path(tmp) / "telemetry.csv" if telemetry else None)
             label = "telemetry on " if telemetry else "telemetry off"
             print(f"{label}: {run.duration_s:g} s at {run.controller.rate_hz:g} Hz in {result.wall_s:.2f} s wall: "
                   f"{result.sim_time_s / result.wall_s:.2f} simulated s per wall s, "

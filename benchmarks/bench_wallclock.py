@@ -47,12 +47,8 @@ def main() -> None:
     loaded = load_config(args.config, [*args.overrides, "clock=wall", f"duration_s={args.duration}"])
     period = loaded.run.controller.period_s
     service = Service(loaded)
-    service.build()
-    service.start()
-    try:
+    with service:
         result = service.run(None)
-    finally:
-        service.shutdown()
     late = result.lateness_s
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}")
     stalls = machine_stalls(period, 10.0)

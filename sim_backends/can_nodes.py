@@ -170,6 +170,14 @@ class SimNode:
         self.heartbeat_if_due()
 
     # -- behaviour ------------------------------------------------------------------------------
+    def _sample(self, read: Callable[[], Any], refused: str = "read_refused") -> Any:
+        """``read()``, or None (counted as ``refused``) when the device refuses in its state."""
+        try:
+            return read()
+        except DeviceError:
+            self.counters[refused] += 1
+            return None
+
     def on_sync(self) -> None:
         """Sample the device and publish its frames. Subclasses implement it."""
 
@@ -323,10 +331,8 @@ class RobotNode(SimNode):
                 self._efforts = [0.0] * len(self._efforts)
                 self.counters["command_timeout"] += 1
                 self._apply()
-        try:
-            state = self.robot.read_state()
-        except DeviceError:
-            self.counters["read_refused"] += 1
+        state = self._sample(self.robot.read_state)
+        if state is None:
             return
         for spec, position, velocity in zip(self._states, state.positions_m, state.velocities_m_s):
             self.send(spec, {"Position": position, "Velocity": velocity})
@@ -348,18 +354,13 @@ class ForceSensorNode(SimNode):
             self.send(spec, values)
 
     def on_sync(self) -> None:
-        try:
-            wrench = self.sensor.read_wrench()
-        except DeviceError:
-            self.counters["read_refused"] += 1
-            return
-        self._publish(self._wrench, wrench.axes())
+        wrench = self._sample(self.sensor.read_wrench)
+        if wrench is not None:
+            self._publish(self._wrench, wrench.axes())
 
     def _on_tare(self, frame: DecodedFrame) -> None:
-        try:
-            bias = self.sensor.tare(max(1, int(frame.values["Samples"])))
-        except DeviceError:
-            self.counters["tare_refused"] += 1
+        bias = self._sample(lambda: self.sensor.tare(max(1, int(frame.values["Samples"]))), "tare_refused")
+        if bias is None:
             return
         self.counters["tare"] += 1
         self._publish(self._bias, bias.axes())
@@ -374,10 +375,8 @@ class TrackerNode(SimNode):
         self._positions = [self.protocol.spec(catalog.tracker_frame(a, self.layout)) for a in tracker.axis_names]
 
     def on_sync(self) -> None:
-        try:
-            position = self.tracker.read_position()
-        except DeviceError:
-            self.counters["read_refused"] += 1
+        position = self._sample(self.tracker.read_position)
+        if position is None:
             return
         for spec, value in zip(self._positions, position.positions_m):
             self.send(spec, {"Position": value})

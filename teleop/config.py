@@ -230,8 +230,7 @@ class LoadedConfig:
 
     def on_virtual_bus(self, device: str) -> bool:
         """Whether ``device`` talks over a python-can virtual bus (so a simulated node must answer it)."""
-        bus = bus_of(self.devices[device], self.run.buses)
-        return bus is not None and bus.interface == "virtual"
+        return is_virtual(bus_of(self.devices[device], self.run.buses))
 
 
 def _issues_from(exc: ValidationError, prefix: tuple[Any, ...] = ()) -> list[ConfigIssue]:
@@ -357,6 +356,11 @@ def bus_of(device_config: BaseModel, buses: dict[str, BusConfig]) -> BusConfig |
     return bus
 
 
+def is_virtual(bus: BusConfig | None) -> bool:
+    """A python-can virtual bus: only simulated nodes in this process can answer on it."""
+    return bus is not None and bus.interface == "virtual"
+
+
 def as_simulation(raw: dict[str, Any]) -> dict[str, Any]:
     """``raw`` with every device on its ``simulated:`` backend and no buses (``teleop run --backend sim``).
 
@@ -405,7 +409,7 @@ def _check_buses(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIs
             issues.append(ConfigIssue(f"devices.{dev_name}.bus", f"names bus {config.bus!r}, which is not under buses: ({declared})"))
             continue
         bus = bus_of(config, run.buses)
-        if bus is not None and bus.interface == "virtual" and run.devices[dev_name].simulated is None:
+        if is_virtual(bus) and run.devices[dev_name].simulated is None:
             issues.append(ConfigIssue(
                 f"devices.{dev_name}", "is on a virtual bus, where only a simulated node can answer it: add a simulated: "
                                        "section (the simulated device the node runs)"))
@@ -424,7 +428,7 @@ def _check_faults(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigI
             continue
         config = devices.get(fault.device)
         bus = bus_of(config, run.buses) if config is not None else None
-        on_virtual_bus = bus is not None and bus.interface == "virtual"
+        on_virtual_bus = is_virtual(bus)
         if fault.scope in ("frame", "node") and not on_virtual_bus:
             issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated CAN node: {fault.device!r} is not "
                                             "on a virtual bus"))

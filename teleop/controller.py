@@ -21,7 +21,7 @@ from teleop.impedance import ReferenceModel
 from teleop.pid import PID
 from teleop.switching import SwitchedAxis
 
-_WRENCH_FIELD = {"x": 1, "y": 2, "z": 3}  # index of fx/fy/fz in a Wrench tuple (0 is the timestamp)
+WRENCH_FIELD = {"x": 1, "y": 2, "z": 3}  # index of fx/fy/fz in a Wrench tuple (0 is the timestamp)
 _NAN = math.nan
 # RobotCommand from a 2-tuple without the NamedTuple's Python-level __new__: two per cycle
 _new_tuple = tuple.__new__
@@ -64,7 +64,7 @@ class Controller:
         self.axes = tuple(axes)
         self._master_index = tuple(master_axes.index(a) for a in axes)
         self._slave_index = tuple(slave_axes.index(a) for a in axes)
-        self._wrench_index = tuple(_WRENCH_FIELD[a] for a in axes)
+        self._wrench_index = tuple(WRENCH_FIELD[a] for a in axes)
         self._master_efforts = [0.0] * len(master_axes)
         self._slave_efforts = [0.0] * len(slave_axes)
         kf = config.force_scale
@@ -92,8 +92,18 @@ class Controller:
         self._switched_wrench_index = self._wrench_index[0]
         self._single_axis = len(axes) == len(master_axes) == len(slave_axes) == 1
         self._master_pid, self._slave_pid = self._master_pids[0], self._slave_pids[0]
-        self.switched_pids = (self._master_pid, self._slave_pid)
         self.last_row: list[float] = []
+
+    @property
+    def switched_pids(self) -> tuple[PID, PID]:
+        """The master's and the slave's PID on the switched axis."""
+        return self._master_pid, self._slave_pid
+
+    def _detect_contact(self, t_s: float, x_slave: float, slave_wrench: Wrench, heart_m: float) -> None:
+        """Contact detection on the switched axis: by penetration past the heart, or by tissue force."""
+        signal = x_slave - heart_m if self._detect_by_position else -slave_wrench[self._switched_wrench_index]
+        if self.detector.update(t_s, signal):
+            self.switched.set_contact(self.detector.in_contact)
 
     def update(self, t_s: float, master: RobotState, slave: RobotState, master_wrench: Wrench,
                slave_wrench: Wrench, heart: TrackedPosition | None) -> tuple[RobotCommand, RobotCommand]:
@@ -101,12 +111,8 @@ class Controller:
         positions_s, velocities_s = slave.positions_m, slave.velocities_m_s
         heart_m = heart.positions_m[0] if heart is not None else _NAN
         switched = self.switched
-        # contact detection on the switched axis
         x_slave = positions_s[self._switched_slave_index]
-        signal = x_slave - heart_m if self._detect_by_position else -slave_wrench[self._switched_wrench_index]
-        detector = self.detector
-        if detector.update(t_s, signal):
-            switched.set_contact(detector.in_contact)
+        self._detect_contact(t_s, x_slave, slave_wrench, heart_m)
         if switched.ramp_distance_m is not None:
             switched.update_ramp(heart_m - x_slave)
 
@@ -159,10 +165,7 @@ class Controller:
         heart_m = heart.positions_m[0] if heart is not None else _NAN
         switched = self.switched
         # contact is still detected, for the record (the models are parked below whatever it says)
-        x_slave = slave.positions_m[self._switched_slave_index]
-        signal = x_slave - heart_m if self._detect_by_position else -slave_wrench[self._switched_wrench_index]
-        if self.detector.update(t_s, signal):
-            switched.set_contact(self.detector.in_contact)
+        self._detect_contact(t_s, slave.positions_m[self._switched_slave_index], slave_wrench, heart_m)
         row: list[float] = [t_s, 1.0 if switched.in_contact else 0.0, switched.blend_weight, heart_m]
         master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
         for (channel, i_m, i_s, i_w, pid_m, pid_s), xr_m, xr_s in zip(self._plan, master_references, slave_references):

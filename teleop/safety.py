@@ -56,6 +56,7 @@ from typing import Any
 
 from drivers import Device, ForceSensor, MotionTracker, Robot, RobotState, TrackedPosition, Wrench
 from teleop.config import SafetyConfig
+from teleop.controller import WRENCH_FIELD
 
 _isfinite = math.isfinite
 
@@ -64,7 +65,6 @@ FAULT_KINDS = (
     "bus_error", "device_fault", "tissue_force", "workspace", "reference_velocity", "reference_acceleration",
     "effort_saturated",
 )
-_WRENCH_FIELD = {"x": 1, "y": 2, "z": 3}
 
 
 class SafetyState(enum.Enum):
@@ -116,14 +116,12 @@ class Supervisor:
         self._axis = axis
         self._slave_axis = slave.axis_names.index(axis)
         self._master_axis = master.axis_names.index(axis)
-        self._force_field = _WRENCH_FIELD[axis]
+        self._force_field = WRENCH_FIELD[axis]
         self._master_range_n = 0.999 * master_sensor.rated_range[self._force_field - 1]
         self._slave_range_n = 0.999 * slave_sensor.rated_range[self._force_field - 1]
         workspace = config.slave_workspace_m or tuple(slave.position_limits_m[self._slave_axis])
         self._workspace_lo, self._workspace_hi = float(workspace[0]), float(workspace[1])
         self._master_lo, self._master_hi = (float(v) for v in master.position_limits_m[self._master_axis])
-        #: cycles in which a reference was held at its workspace edge
-        self.limit_hits = 0
         self._full_check_every = max(1, round(1.0 / (config.check_rate_hz * period_s)))
         self._next_full_check = 0
         check_period_s = period_s * self._full_check_every
@@ -155,8 +153,8 @@ class Supervisor:
     def _reset_watch(self) -> None:
         self._last_slave_force = math.nan
         self._last_master_force = math.nan
-        self._slave_same = 0
-        self._master_same = 0
+        #: per force sensor: consecutive full checks with a bit-identical reading
+        self._same_readings = {self.slave_sensor.name: 0, self.master_sensor.name: 0}
         self._master_saturated = 0
         self._slave_saturated = 0
         self._last_master_velocity = self._last_slave_velocity = 0.0
@@ -176,14 +174,6 @@ class Supervisor:
         #: ``state.value``, kept as a plain int for the telemetry row (an enum's ``value`` is a
         #: descriptor, which costs more than the rest of the row at 10 kHz)
         self.state_code = state.value
-
-    @property
-    def tripped(self) -> bool:
-        return self._state is not _OK
-
-    @property
-    def first_fault(self) -> SafetyFault | None:
-        return self.faults[0] if self.faults else None
 
     # -- detection ----------------------------------------------------------------------------
     def check(self, t_s: float, cycle: int, master: RobotState, slave: RobotState, master_wrench: Wrench,
@@ -268,20 +258,20 @@ class Supervisor:
 
     def _check_stuck(self, t_s: float, cycle: int, f_h: float, f_e: float, master_speed: float) -> None:
         # The slave's force must change while it touches a beating heart; the master's while the handle moves.
-        if self.controller.switched.in_contact and f_e == self._last_slave_force:
-            self._slave_same += 1
-            if self._slave_same >= self._stuck_cycles:  # type: ignore[operator]
-                self._fault("sensor_stuck", self.slave_sensor.name, f"f_e has read exactly {f_e!r} N for "
-                            f"{self._slave_same} checks in contact with the moving heart", t_s, cycle)
-        else:
-            self._slave_same = 0
-        if abs(master_speed) > self.config.stuck_min_speed_m_s and f_h == self._last_master_force:
-            self._master_same += 1
-            if self._master_same >= self._stuck_cycles:  # type: ignore[operator]
-                self._fault("sensor_stuck", self.master_sensor.name, f"f_h has read exactly {f_h!r} N for "
-                            f"{self._master_same} checks while the handle moves", t_s, cycle)
-        else:
-            self._master_same = 0
+        same = self._same_readings
+        for sensor, symbol, value, last, must_change, when in (
+            (self.slave_sensor, "f_e", f_e, self._last_slave_force, self.controller.switched.in_contact,
+             "in contact with the moving heart"),
+            (self.master_sensor, "f_h", f_h, self._last_master_force,
+             abs(master_speed) > self.config.stuck_min_speed_m_s, "while the handle moves"),
+        ):
+            if not (must_change and value == last):
+                same[sensor.name] = 0
+                continue
+            same[sensor.name] += 1
+            if same[sensor.name] >= self._stuck_cycles:  # type: ignore[operator]
+                self._fault("sensor_stuck", sensor.name, f"{symbol} has read exactly {value!r} N for "
+                            f"{same[sensor.name]} checks {when}", t_s, cycle)
 
     def _diagnose_steps(self, t_s: float, cycle: int, f_h: float, f_e: float) -> None:
         # the first cycle, and a reading after a non-finite one, have nothing finite to compare with
@@ -361,13 +351,12 @@ class Supervisor:
                                 f"{1e3 * count * self.period_s:.1f} ms", t_s, cycle)
 
     def _hold_in_workspace(self, model: Any, lo: float, hi: float) -> None:
-        """A reference never leaves its robot's workspace: at the edge it stops (a limit, counted, not a fault)."""
+        """A reference never leaves its robot's workspace: at the edge it stops (a limit, not a fault)."""
         x = model.position_m
         if x > hi or x < lo:
             model.position_m = hi if x > hi else lo
             if (model.velocity_m_s > 0.0) == (x > hi):
                 model.velocity_m_s = 0.0
-            self.limit_hits += 1
 
     # -- reaction -----------------------------------------------------------------------------
     def _fault(self, kind: str, device: str, message: str, t_s: float, cycle: int) -> None:

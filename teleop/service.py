@@ -24,11 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import can
 from pydantic import BaseModel
 
 from drivers import Device, DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, Simulator, create_device
-from drivers.can.bus import BusConfig, CanPort
+from drivers.can.bus import BusConfig, BusOpenError, CanPort
 from drivers.can.link import CanDeviceConfig
 from drivers.can.master import CanMaster
 from drivers.can.proxies import CanRobotConfig
@@ -67,7 +66,6 @@ class Service:
         self.can_master: CanMaster | None = None
         self.supervisor: Supervisor | None = None
         self.devices: dict[str, Device] = {}
-        self._on_can = False
         self._stop_reason: str | None = None
 
     # -- composition --------------------------------------------------------------------------
@@ -94,7 +92,6 @@ class Service:
         resources["can_buses"] = self.ports
         for name, section in run.devices.items():
             self.devices[name] = create_device(section.backend, name, device_configs[name], resources)
-        self._on_can = any(isinstance(config, CanDeviceConfig) for config in device_configs.values())
         roles = run.controller.roles
         self.master: Robot = self._role(roles.master_robot, Robot)
         self.slave: Robot = self._role(roles.slave_robot, Robot)
@@ -174,7 +171,8 @@ class Service:
             device.configure()
             if device is self.firmware:
                 device.activate()
-        if self._on_can:  # after configure: a device with a bus of its own opens its port there
+        if any(isinstance(config, CanDeviceConfig) for config in self.loaded.devices.values()):
+            # after configure: a device with a bus of its own opens its port there
             self.can_master = CanMaster.for_devices(self.devices, self.ports.values())
         if self.run_config.controller.tare_sensors:
             self.master_sensor.tare()
@@ -204,6 +202,19 @@ class Service:
             errors += _attempt(port.close)
         if errors:
             raise errors[0]
+
+    def __enter__(self) -> Service:
+        """Build and start (shut down again if that fails); ``__exit__`` shuts down."""
+        try:
+            self.build()
+            self.start()
+        except BaseException:
+            self.shutdown()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
 
     def health(self) -> dict[str, Health]:
         """Every device's health (state, faults, counters), the firmware's and the world's included."""
@@ -357,8 +368,8 @@ class Service:
 def _open_port(name: str, bus: BusConfig) -> CanPort:
     try:
         return CanPort.open(bus, name)
-    except (OSError, can.CanError, ValueError) as exc:
-        raise RuntimeError(f"buses.{name}: cannot open {bus.interface} channel {bus.channel!r}: {exc}") from exc
+    except BusOpenError as exc:
+        raise RuntimeError(f"buses.{name}: {exc}") from exc
 
 
 def _attempt(action: Callable[[], object]) -> list[BaseException]:

@@ -63,12 +63,8 @@ def test_hfcs_ratio_matches_the_linear_prediction_across_heart_rates(tmp_path, b
     omega = bpm / 60 * 2 * math.pi
     loaded = load_config(MVA, [f"world.heart.frequency_rad_s={omega}", "duration_s=24"])
     service = Service(loaded)
-    service.build()
-    service.start()
-    try:
+    with service:
         service.run(tmp_path / "telemetry.csv")
-    finally:
-        service.shutdown()
     table = analysis.load_telemetry(tmp_path / "telemetry.csv")
     metrics = analysis.compute_metrics(table, loaded.run.controller.force_scale, heart_frequency_rad_s=omega)
     assert metrics["firm_contact_s"] > 8.0

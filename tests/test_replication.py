@@ -33,12 +33,8 @@ CASES = [
 def _run(scenario: str, overrides: list[str], tmp_path) -> dict:
     loaded = load_config(f"configs/{scenario}.yaml", overrides)
     service = Service(loaded)
-    service.build()
-    service.start()
-    try:
+    with service:
         result = service.run(tmp_path / "telemetry.csv")
-    finally:
-        service.shutdown()
     heart = loaded.raw["world"]["heart"]
     table = analysis.load_telemetry(tmp_path / "telemetry.csv")
     return analysis.compute_metrics(table, loaded.run.controller.force_scale,

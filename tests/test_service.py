@@ -1,6 +1,5 @@
 """The service: lifecycle ownership, wall-clock pacing, clean shutdown on signals, telemetry kept."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -33,12 +32,8 @@ def test_service_owns_the_device_lifecycle():
 
 def test_wall_clock_mode_paces_the_loop_at_the_configured_rate():
     service = Service(load_config(MVA, ["duration_s=0.5", "clock=wall"]))
-    service.build()
-    service.start()
-    try:
+    with service:
         result = service.run(None)
-    finally:
-        service.shutdown()
     assert result.cycles == 5000
     # paced: a cycle never starts before its deadline, so 5000 cycles take at least 0.5 s
     # (lockstep runs them several times faster); how late they start depends on the machine

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import can
 import numpy as np
-import pytest
 
 from drivers.can.protocol import default_protocol
 from teleop.analysis import load_telemetry
@@ -27,12 +26,8 @@ def _run(tmp_path: Path, overrides: list[str], *, simulate: bool = False, name: 
     loaded = load_config(VCAN, overrides, simulate=simulate)
     service = Service(loaded, output_dir=tmp_path)
     telemetry = tmp_path / f"{name}.csv"
-    service.build()
-    try:
-        service.start()
+    with service:
         result = service.run(telemetry)
-    finally:
-        service.shutdown()
     assert result.cycles == round(loaded.run.duration_s * loaded.run.controller.rate_hz)
     return service, telemetry
 

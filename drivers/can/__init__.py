@@ -15,7 +15,7 @@ One module per job:
 The simulated firmware nodes that answer these proxies live in ``sim_backends.can_nodes``.
 """
 
-from drivers.can.bus import BusConfig, CanPort, open_bus, open_recorder
+from drivers.can.bus import BusConfig, BusOpenError, CanPort, open_bus, open_recorder
 from drivers.can.busload import BusLoad, FrameLoad, FrameRate, bus_load, bus_loads, teleop_frames
 from drivers.can.e2e import E2EChecker, RxStatus
 from drivers.can.master import CanMaster
@@ -25,6 +25,7 @@ from drivers.can.proxies import CanForceSensor, CanHeartTracker, CanRobot
 __all__ = [
     "DBC_PATH",
     "BusConfig",
+    "BusOpenError",
     "BusLoad",
     "CanForceSensor",
     "CanHeartTracker",

@@ -91,9 +91,16 @@ class BusConfig(BaseModel):
         return kwargs
 
 
+class BusOpenError(OSError):
+    """A bus that could not be opened; the message names its interface and channel."""
+
+
 def open_bus(config: BusConfig) -> can.BusABC:
     """``can.Bus(interface=..., channel=..., bitrate=..., fd=..., data_bitrate=..., **options)``."""
-    return can.Bus(**config.bus_kwargs())
+    try:
+        return can.Bus(**config.bus_kwargs())
+    except (OSError, can.CanError, ValueError) as exc:
+        raise BusOpenError(f"cannot open {config.interface} channel {config.channel!r}: {exc}") from exc
 
 
 def open_recorder(path: str | Path) -> can.Listener:
