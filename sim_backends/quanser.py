@@ -8,14 +8,17 @@ driven by the end-effector force the motors produce, behind a first-order curren
 
     x/F (s) = 1 / ( (tau s + 1) s (m s + b) )
 
-Defaults, and the reasoning behind them:
-- ``equivalent_mass_kg = 1.5``: reflected inertia of two motor+drive assemblies and the links at
-  the end effector, of the order of 1-2 kg for arms of this size;
-- ``viscous_friction_ns_per_m = 10``: harmonic drives are lossy; this gives a mechanical time
-  constant m/b of 0.15 s;
+Defaults, and the reasoning behind them. The arm is built from two Quanser SRV02 servos (high
+gear, 70:1) driving a five-bar linkage with links of about 0.13 m:
+- ``equivalent_mass_kg = 0.3``: the SRV02's equivalent load-side inertia, about 2e-3 kg m^2,
+  reflected through the link (J / L^2, about 0.12 kg per motor), plus the links;
+- ``viscous_friction_ns_per_m = 5``: the servo's back-EMF and viscous damping at the load,
+  about 0.07 N m s/rad, reflected the same way;
 - ``current_loop_time_constant_s = 0.5e-3``: a typical PWM amplifier current-loop bandwidth of
   about 300 Hz;
 - ``force_limit_n = 20`` per axis at the end effector, and a 0.2 x 0.2 m workspace.
+A check: with these, the experiments' slave PD (Kp 1000, Kd 20) is a well-tuned loop, natural
+frequency 58 rad/s and damping ratio 0.72, which is how one would have chosen those gains.
 All are YAML parameters; with the experiments' PID gains (Kp 1000, Ki 0, Kd 20) the closed loop
 is stable at 1 kHz with these values (``teleop validate`` checks the pole radius).
 """
@@ -29,8 +32,8 @@ from sim_backends.robot import SimRobot, SimRobotConfig
 
 class QuanserConfig(SimRobotConfig):
     axes: list[str] = Field(default_factory=lambda: ["x", "y"])
-    equivalent_mass_kg: float = Field(1.5, gt=0.0)
-    viscous_friction_ns_per_m: float = Field(10.0, ge=0.0)
+    equivalent_mass_kg: float = Field(0.3, gt=0.0)
+    viscous_friction_ns_per_m: float = Field(5.0, ge=0.0)
     current_loop_time_constant_s: float = Field(0.5e-3, gt=0.0)
     force_limit_n: float = Field(20.0, gt=0.0)
     workspace_m: tuple[float, float] = (0.2, 0.2)

@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers import MissingResourceError, Simulator
 from sim_backends.heart import HeartConfig, HeartMotion
-from sim_backends.operator import Operator, OperatorConfig
+from sim_backends.operator import Operator, OperatorConfig, RegulatedForce, TaskOperator
 from sim_backends.plant import LinearAxis
 from sim_backends.tissue import Tissue, TissueConfig
 
@@ -105,8 +105,12 @@ class SimWorld(Simulator):
         self.heart = HeartMotion(config.heart)
         self.heart_axis = WORLD_AXES.index(config.heart.axis)
         self.tissue = Tissue(config.tissue) if config.tissue else None
-        self.operator = Operator(config.operator) if config.operator else None
+        regulated = config.operator is not None and isinstance(config.operator.force, RegulatedForce)
+        #: eq. (6)-(8)'s operator (the paper's simulation), or the experiments' force-holding one
+        self.operator = Operator(config.operator) if config.operator and not regulated else None
+        self.task_operator = TaskOperator(config.operator, self.seed, self.physics_dt_s) if regulated else None  # type: ignore[arg-type]
         self.operator_axis = WORLD_AXES.index(config.operator.axis) if config.operator else 0
+        self.truth_names = self.truth_names + self._task_truth_names()
         self.bodies: dict[str, Body] = {}
         # every axis as (its step, the list holding its latched effort, the index in that list)
         self._plant_efforts: list[tuple[Callable[[float], None], list[float], int]] = []
@@ -123,6 +127,14 @@ class SimWorld(Simulator):
         self._operator_force_vector: list[float] = []
         self.heart_position_m = self.heart.position_m(0.0)
         self.heart_velocity_m_s = 0.0
+
+    def _task_truth_names(self) -> tuple[str, ...]:
+        task = self.task_operator
+        if task is None:
+            return ()
+        if task.draw is None:
+            return ("operator_target_n",)
+        return (f"hand_force_{task.draw.axis}_n", "operator_target_n", "operator_drawing", "line_length_m")
 
     # -- wiring, called by the simulated devices -------------------------------------------
     def add_robot(self, name: str, axis_names: tuple[str, ...], plants: list[LinearAxis]) -> Body:
@@ -166,11 +178,33 @@ class SimWorld(Simulator):
             body = self.bodies[self.config.tissue.touched_by]
             self._tissue_plant = body.plants[body.world_axis_index[self.heart_axis]]  # type: ignore[index]
             self._tissue_force_vector = body.external_force_n
-        if self.config.operator is not None:
-            body = self.bodies[self.config.operator.holds]
+        if self.operator is not None:
+            body = self.bodies[self.config.operator.holds]  # type: ignore[union-attr]
             self._operator_plant = body.plants[body.world_axis_index[self.operator_axis]]  # type: ignore[index]
             self._operator_force_vector = body.external_force_n
+        if self.task_operator is not None:
+            self._attach_task_operator(self.task_operator)
         self._update_interactions(0.0, 0.0)
+
+    def _attach_task_operator(self, task: TaskOperator) -> None:
+        operator = self.config.operator
+        assert operator is not None
+        handle = self.bodies[operator.holds]
+        plant_x = handle.plants[handle.world_axis_index[self.operator_axis]]  # type: ignore[index]
+        if task.draw is None:
+            task.attach(plant_x, None, None, None, handle.external_force_n, self.operator_axis, 0)
+            return
+        draw_axis = WORLD_AXES.index(task.draw.axis)
+        if self.config.tissue is None:
+            raise ValueError(f"world {self.name!r} operator.draw: drawing needs a tissue to draw on (add world.tissue)")
+        slave = self.bodies[self.config.tissue.touched_by]
+        for role, body in (("operator.holds", handle), ("tissue.touched_by", slave)):
+            if body.world_axis_index[draw_axis] is None:
+                raise ValueError(f"world {self.name!r} operator.draw.axis: robot {body.name!r} ({role}) has no axis "
+                                 f"{task.draw.axis!r} to draw along (axes: {body.axis_names})")
+        task.attach(plant_x, handle.plants[handle.world_axis_index[draw_axis]],  # type: ignore[index]
+                    slave.plants[slave.world_axis_index[draw_axis]], self.tissue,  # type: ignore[index]
+                    handle.external_force_n, self.operator_axis, draw_axis)
 
     def _substeps(self, dt_s: float) -> int:
         substeps = dt_s / self.physics_dt_s
@@ -190,6 +224,7 @@ class SimWorld(Simulator):
         heart = self.heart
         tissue, tissue_plant = self.tissue, self._tissue_plant
         operator, operator_plant = self.operator, self._operator_plant
+        task_step = self.task_operator.step if self.task_operator is not None else None
         for _ in range(n):
             steps = self._steps = self._steps + 1
             t = steps * h
@@ -207,6 +242,8 @@ class SimWorld(Simulator):
                 self._operator_force_vector[self.operator_axis] = operator.step(  # type: ignore[union-attr]
                     t, operator_plant.position_m, operator_plant.velocity_m_s, operator_plant.acceleration_m_s2
                 )
+            elif task_step is not None:
+                task_step(t)
             for physics_step in self._listener_steps:
                 physics_step(t)
             self.now_s = t
@@ -227,12 +264,18 @@ class SimWorld(Simulator):
 
     def truth_values(self) -> tuple[float, ...]:
         tissue = self.tissue
-        return (
+        task = self.task_operator
+        values: tuple[float, ...] = (
             self.heart_position_m,
             tissue.contact_force_n if tissue else 0.0,
             tissue.deformation_m if tissue else 0.0,
-            self.operator.hand_force_n if self.operator else 0.0,
+            self.operator.hand_force_n if self.operator else task.hand_force_n if task else 0.0,
         )
+        if task is None:
+            return values
+        if task.draw is None:
+            return (*values, task.target_n)
+        return (*values, task.draw_hand_force_n, task.target_n, 1.0 if task.drawing else 0.0, task.line_length_m)
 
 
 def world_from(resources: dict[str, Any], needed_by: str) -> SimWorld:

@@ -1,4 +1,4 @@
-"""``teleop``: list backends, validate configurations, run the controller, report on a run.
+"""``teleop``: list backends, validate configurations, run the controller, report on a run, run a study.
 
 Exit status: 0 success; 2 the configuration is invalid (every issue is printed with its field
 path); 1 the run failed at run time; 3 the safety supervisor latched a fault (the run went on to
@@ -62,6 +62,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", type=Path)
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(handler=cmd_report)
+
+    p = sub.add_parser("study", help="the user study: paired drawing trials with and without motion compensation")
+    p.add_argument("config", type=Path)
+    p.add_argument("--trials", type=int, default=None, help="trials per condition (default: the config's study.trials)")
+    p.add_argument("--out", type=Path, default=None, help="results directory (default runs/NAME_study)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    p.add_argument("--jobs", type=int, default=None, help="trials run at once, one process each (default: CPUs)")
+    p.add_argument("--keep-telemetry", action="store_true",
+                   help="keep every trial's telemetry (default: the first seed's pair only, for the figures)")
+    p.add_argument("--no-progress", action="store_true")
+    _backend_option(p)
+    p.set_defaults(handler=cmd_study)
     return parser
 
 
@@ -235,6 +247,41 @@ def _report(out: Path, raw: dict[str, Any], wall_s: float | None, plots: bool) -
         plotting.plot_positions(table, float(controller["force_scale"]), axis, out / "positions.png")
         plotting.plot_forces(table, float(controller["force_scale"]), axis, out / "forces.png")
     return metrics
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    import os
+
+    from teleop import study
+    from teleop.config import ConfigError
+
+    loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
+    if loaded is None:
+        return EXIT_INVALID_CONFIG
+    problems = study.check_study_config(loaded)
+    if problems:
+        print(str(ConfigError(problems, str(args.config))), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    trials = args.trials if args.trials is not None else loaded.run.study.trials
+    if trials < 2:
+        print(f"--trials {trials}: a paired t-test needs at least 2 trials per condition", file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    progress = None if args.no_progress else _progress_bar(f"{loaded.run.name}: {2 * trials} trials")
+    try:
+        result = study.run_study(args.config, trials, out, overrides=tuple(args.overrides),
+                                 simulate=args.backend == "sim", jobs=jobs, keep_telemetry=args.keep_telemetry,
+                                 progress=progress)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    finally:
+        if progress is not None:
+            progress.close()  # type: ignore[attr-defined]
+    print(study.markdown_tables(result))
+    print(f"results in {out}/ (study.json, study.md, fig10_baseline.png, fig11_compensated.png)")
+    return EXIT_OK
 
 
 def _progress_bar(name: str) -> Any:

@@ -82,6 +82,13 @@ class RampSpec(Strict):
     time_s: float = Field(gt=0.0, description="time to go from the no-contact to the contact impedance")
 
 
+class ForceReflectionSpec(Strict):
+    """The baseline without motion compensation (``scheme: direct_force_reflection``)."""
+
+    master: ImpedanceSpec | None = Field(
+        None, description="the admittance the master renders to the operator; null: master.no_contact")
+
+
 class Roles(Strict):
     master_robot: str
     master_sensor: str
@@ -93,6 +100,9 @@ class Roles(Strict):
 class ControllerConfig(Strict):
     rate_hz: float = Field(gt=0.0)
     force_scale: float = Field(gt=0.0, description="k_f")
+    scheme: Literal["switched_impedance", "direct_force_reflection"] = Field(
+        "switched_impedance", description="the paper's scheme, or the baseline it is compared with (teleop.force_reflection)")
+    force_reflection: ForceReflectionSpec = Field(default_factory=ForceReflectionSpec)
     axis: str = Field("x", pattern="^[xyz]$", description="the axis the heart moves along: switched impedance")
     follow_axes: list[str] = Field(default_factory=list, description="other axes: slave follows master")
     roles: Roles
@@ -106,6 +116,9 @@ class ControllerConfig(Strict):
     def _axes(self) -> ControllerConfig:
         if self.axis in self.follow_axes:
             raise ValueError(f"follow_axes must not contain the switched axis {self.axis!r}")
+        if self.scheme == "direct_force_reflection" and self.ramp is not None:
+            raise ValueError("ramp: the impedance ramp belongs to the switched-impedance scheme; "
+                             "remove it for scheme 'direct_force_reflection'")
         if self.contact_detection.method == "position" and self.roles.heart_tracker is None:
             raise ValueError("contact_detection.method 'position' needs roles.heart_tracker")
         return self
@@ -160,6 +173,22 @@ class TelemetryConfig(Strict):
     block_rows: int = Field(4096, ge=16, description="rows per written block: a crash loses at most one block")
 
 
+class StudySpec(Strict):
+    """``teleop study``: the paired conditions and how a drawing trial is scored (``teleop.study``)."""
+
+    trials: int = Field(10, ge=2, description="trials per condition (one virtual participant per seed)")
+    conditions: dict[str, dict[str, Any]] = Field(
+        description="condition name -> {dotted.path: value} overrides of this config; exactly 'compensated' and 'baseline'")
+    min_break_s: float = Field(0.05, ge=0.0, description="a contact loss during drawing this long is a break point")
+
+    @model_validator(mode="after")
+    def _two_conditions(self) -> StudySpec:
+        if set(self.conditions) != {"compensated", "baseline"}:
+            raise ValueError(f"conditions must be exactly 'compensated' and 'baseline' (a paired comparison), "
+                             f"got {sorted(self.conditions)}")
+        return self
+
+
 class BackendSection(BaseModel):
     """``backend: NAME`` plus that backend's own keys, checked in the second pass.
 
@@ -192,6 +221,8 @@ class RunConfig(Strict):
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     #: injected faults, for testing the safety layer on simulated devices (drivers.faults)
     faults: list[FaultSpec] = Field(default_factory=list)
+    #: the user study's conditions and scoring (``teleop study``)
+    study: StudySpec | None = None
 
 
 @dataclass(frozen=True)

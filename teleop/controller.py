@@ -17,6 +17,7 @@ import math
 from drivers import RobotCommand, RobotState, TrackedPosition, Wrench
 from teleop.config import ControllerConfig
 from teleop.contact import ContactDetector
+from teleop.force_reflection import ForceReflectionAxis
 from teleop.impedance import ReferenceModel
 from teleop.pid import PID
 from teleop.switching import SwitchedAxis
@@ -69,14 +70,21 @@ class Controller:
         self._slave_efforts = [0.0] * len(slave_axes)
         kf = config.force_scale
         m, s = config.master, config.slave
-        self.switched = SwitchedAxis(
-            m.no_contact.impedance(), m.contact.impedance(), s.no_contact.impedance(), s.contact.impedance(), kf, dt,
-            config.ramp.distance_m if config.ramp else None, config.ramp.time_s if config.ramp else None,
-            force_limit_n,
-        )
-        self._channels: list[SwitchedAxis | _FollowAxis] = [self.switched]
-        for _ in config.follow_axes:
-            self._channels.append(_FollowAxis(ReferenceModel(m.no_contact.impedance(), dt), ReferenceModel(s.no_contact.impedance(), dt), kf))
+        self._channels: list[SwitchedAxis | ForceReflectionAxis | _FollowAxis]
+        if config.scheme == "direct_force_reflection":
+            admittance = (config.force_reflection.master or m.no_contact).impedance()
+            self.switched = ForceReflectionAxis(admittance, kf, dt, force_limit_n)
+            self._channels = [self.switched, *(ForceReflectionAxis(admittance, kf, dt, force_limit_n) for _ in config.follow_axes)]
+        else:
+            self.switched = SwitchedAxis(
+                m.no_contact.impedance(), m.contact.impedance(), s.no_contact.impedance(), s.contact.impedance(), kf, dt,
+                config.ramp.distance_m if config.ramp else None, config.ramp.time_s if config.ramp else None,
+                force_limit_n,
+            )
+            self._channels = [self.switched]
+            for _ in config.follow_axes:
+                self._channels.append(_FollowAxis(ReferenceModel(m.no_contact.impedance(), dt),
+                                                  ReferenceModel(s.no_contact.impedance(), dt), kf))
         self._master_pids = [PID(m.pid.kp, m.pid.ki, m.pid.kd, dt, m.pid.output_limit, m.pid.integral_limit) for _ in axes]
         self._slave_pids = [PID(s.pid.kp, s.pid.ki, s.pid.kd, dt, s.pid.output_limit, s.pid.integral_limit) for _ in axes]
         cd = config.contact_detection

@@ -1,4 +1,4 @@
-"""Plots like the paper's Fig. 4 (positions) and Fig. 5 (forces), written as PNG files.
+"""Plots like the paper's Fig. 4 (positions), Fig. 5 (forces) and Figs. 10-11 (a drawing trial), as PNG files.
 
 Matplotlib's Agg canvas is used directly (``matplotlib.figure.Figure`` + ``FigureCanvasAgg``), not
 ``pyplot``: no display is needed, the global backend is left alone, and the functions are safe to
@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 
 from teleop.analysis import column, contact_runs, firm_contact_interval, heart_signal
 
-__all__ = ["MAX_POINTS", "decimate", "plot_forces", "plot_positions"]
+__all__ = ["MAX_POINTS", "decimate", "plot_forces", "plot_positions", "plot_drawing_trial"]
 
 #: Most points drawn per line.
 MAX_POINTS = 20_000
@@ -184,4 +184,47 @@ def plot_forces(table: Any, force_scale: float, axis: str, path: str | os.PathLi
     if n:
         ax_e.set_xlim(t[0], t[-1])
     fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_drawing_trial(table: Any, path: str | os.PathLike[str], *, title: str) -> str:
+    """Figs. 10 and 11: one drawing trial, (a) along x and (b) along y; returns ``path``.
+
+    Each panel: master position dashed blue and slave position solid pink (mm, left axis), the
+    operator's force ``f_h`` dash-dotted black and the tissue force ``f_e`` dotted red (N, right
+    axis), as the paper draws them; along x also the heart (dotted gray). The drawing (first ink
+    to the finished line, ``truth_line_length_m``) is shaded.
+    """
+    time = np.asarray(table["time_s"], dtype=np.float64)
+    sl = decimate(time.size)
+    fig = Figure(figsize=(10, 7), layout="constrained")
+    fig.suptitle(title)
+    drawing = column(table, "truth_operator_drawing")
+    strokes = np.flatnonzero(drawing > 0.5) if drawing is not None else np.array([], dtype=int)
+    for row, axis in enumerate(("x", "y")):
+        ax = fig.add_subplot(2, 1, row + 1)
+        if strokes.size:
+            ax.axvspan(time[strokes[0]], time[strokes[-1]], color=_FIRM, lw=0, zorder=0, label="drawing")
+        for name, style, color, label in ((f"master_position_{axis}_m", "--", _MASTER, "master"),
+                                          (f"slave_position_{axis}_m", "-", _SLAVE, "slave")):
+            values = column(table, name)
+            if values is not None:
+                ax.plot(time[sl], 1e3 * values[sl], style, color=color, lw=1.0, label=label)
+        if axis == "x":
+            heart, label = _heart(table)
+            if heart is not None:
+                ax.plot(time[sl], 1e3 * heart[sl], ":", color=_HEART, lw=0.8, label=label)
+        ax.set_ylabel(f"position {axis} (mm)")
+        forces = ax.twinx()
+        for name, style, color, label in ((f"hand_force_{axis}_n", "-.", "black", "$f_h$ (operator on master)"),
+                                          (f"tissue_force_{axis}_n", ":", "tab:red", "$f_e$ (slave on tissue)")):
+            values = column(table, name)
+            if values is not None:
+                forces.plot(time[sl], values[sl], style, color=color, lw=0.8, label=label)
+        forces.set_ylabel(f"force {axis} (N)")
+        ax.set_title(f"({'ab'[row]}) {axis} direction", loc="left", fontsize=10)
+        handles = ax.get_legend_handles_labels()
+        more = forces.get_legend_handles_labels()
+        ax.legend(handles[0] + more[0], handles[1] + more[1], loc="upper left", fontsize=7, ncol=3)
+    ax.set_xlabel("time (s)")
     return _save(fig, path)

@@ -120,12 +120,13 @@ def test_a_pd_loop_has_no_spurious_root_at_one_and_matches_a_simulation():
     ad, bd, cd, _, _ = signal.cont2discrete(signal.tf2ss(num, den), t, method="zoh")
     x = np.zeros((ad.shape[0], 1))
     previous_error, errors = 1.0, []
-    for _ in range(2000):
+    for _ in range(400):
         error = 1.0 - (cd @ x).item()
         u = 1000.0 * error + 20.0 * (error - previous_error) / t
         previous_error = error
         x = ad @ x + bd * u
         errors.append(abs(error))
     # after the transient the error envelope decays like radius**k (the slowest pole dominates)
-    decay = max(errors[1500:1600]) / max(errors[500:600])
-    assert decay == pytest.approx(radius ** 1000, rel=0.5)
+    # (windows early enough that the error stays far above the double-precision floor)
+    decay = max(errors[300:400]) / max(errors[100:200])
+    assert decay == pytest.approx(radius ** 200, rel=0.5)
