@@ -636,6 +636,12 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
     ``firm_contact_start_s``, ``firm_contact_s``
         ``time_s`` at the start of firm contact (NaN without contact) and its duration (samples x
         sample period; 0.0 without contact).
+    ``fh_heart_amplitude_n``
+        What the operator feels of the heartbeat: :func:`sinusoid_amplitude` of ``f_h`` at the heart
+        frequency (as found for HFCS), line removed, from the first to the last sample in contact
+        (switching included: a scheme without motion compensation has no long firm contact). NaN
+        without contact. Compare it between schemes, e.g. against
+        ``--set controller.scheme=direct_force_reflection``.
     ``max_fh_n``, ``max_fe_n``
         Largest (signed) measured ``f_h`` and ``f_e`` over the whole run. ``max_true_fe_n``, only if
         the table has ``truth_tissue_force_n``: the same for the true tissue force.
@@ -690,6 +696,14 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
             x_e = h - h[finite[0]]
             contact_mae = _nanmean_abs(xs[start:stop] - (kf * xm[start:stop] + x_e))
 
+    fh_heart = nan
+    touching = np.flatnonzero(_contact_mask(contact)) if contact is not None else np.array([], dtype=int)
+    if fh is not None and touching.size and math.isfinite(spec.heart_frequency_hz):
+        span = _fill_gaps(fh[touching[0]:touching[-1] + 1])
+        span_period = _sample_period(time[touching[0]:touching[-1] + 1]) if touching.size >= 2 else nan
+        if span is not None and span.size >= _MIN_SAMPLES and math.isfinite(span_period):
+            fh_heart = sinusoid_amplitude(span, span_period, spec.heart_frequency_hz, detrend=True)
+
     period = _sample_period(time)
     cycle = column(table, "cycle")
     if cycle is not None:
@@ -718,6 +732,7 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
         "contact_episodes": contact_episodes(contact) if contact is not None else 0,
         "firm_contact_start_s": float(time[start]) if has_contact else nan,
         "firm_contact_s": _run_duration(time, start, stop, period) if has_contact else 0.0,
+        "fh_heart_amplitude_n": float(fh_heart),
         "max_fh_n": _nanmax(fh),
         "max_fe_n": _nanmax(fe),
         "cycles": int(cycles),

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from drivers.can.bus import BusConfig
 from drivers.can.busload import BusLoad, bus_loads
@@ -181,12 +181,12 @@ class StudySpec(Strict):
         description="condition name -> {dotted.path: value} overrides of this config; exactly 'compensated' and 'baseline'")
     min_break_s: float = Field(0.05, ge=0.0, description="a contact loss during drawing this long is a break point")
 
-    @model_validator(mode="after")
-    def _two_conditions(self) -> StudySpec:
-        if set(self.conditions) != {"compensated", "baseline"}:
-            raise ValueError(f"conditions must be exactly 'compensated' and 'baseline' (a paired comparison), "
-                             f"got {sorted(self.conditions)}")
-        return self
+    @field_validator("conditions")
+    @classmethod
+    def _two_conditions(cls, conditions: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        if set(conditions) != {"compensated", "baseline"}:
+            raise ValueError(f"must be exactly 'compensated' and 'baseline' (a paired comparison), got {sorted(conditions)}")
+        return conditions
 
 
 class BackendSection(BaseModel):

@@ -69,6 +69,9 @@ PAPER_RESULTS: dict[str, dict[str, float]] = {
         "scaled_master_amplitude_m": 3.16e-3,
         "lfcs_ratio": 0.75,
         "force_mae_n": 0.33,
+        # Sec. 5.1's text: tracking MAEs over the approach, contact and release
+        "master_tracking_mae_m": 0.54e-3,
+        "slave_tracking_mae_m": 0.47e-3,
     },
     # Table 5 (experiments), scenario 2 (ratio 0.936 as printed; 4.12/4.5 would be 0.916).
     "exp_stc": {
@@ -79,6 +82,8 @@ PAPER_RESULTS: dict[str, dict[str, float]] = {
         "scaled_master_amplitude_m": 6.07e-3,
         "lfcs_ratio": 0.82,
         "force_mae_n": 0.36,
+        "master_tracking_mae_m": 0.44e-3,
+        "slave_tracking_mae_m": 0.64e-3,
     },
 }
 
@@ -157,6 +162,7 @@ _ROWS: tuple[tuple[str, str, str], ...] = (
     ("contact_episodes", "contact episodes", "int"),
     ("firm_contact_start_s", "firm contact starts at", "s"),
     ("firm_contact_s", "firm contact duration", "s"),
+    ("fh_heart_amplitude_n", "f_h at the heart frequency (what the operator feels)", "n"),
     ("max_fh_n", "max f_h", "n"),
     ("max_fe_n", "max f_e (measured)", "n"),
     ("max_true_fe_n", "max f_e (true)", "n"),
