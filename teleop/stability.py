@@ -60,6 +60,28 @@ def lowest_stable_rate_hz(num: tuple[float, ...], den: tuple[float, ...], kp: fl
     return high
 
 
+def contact_loop_roots(plant: tuple[tuple[float, ...], tuple[float, ...]], kp: float, ki: float, kd: float,
+                       model: tuple[float, float, float], tissue: tuple[tuple[float, ...], tuple[float, ...]]) -> np.ndarray:
+    """Roots (1/s) of the slave's contact loop, in continuous time: the contact reference model
+    ``m xr'' + c xr' + k xr = -f_e`` (``model = (m, c, k)``), the slave's PID tracking ``xr`` on its
+    plant ``x/u = num/den``, and the tissue's force per tool displacement ``f_e/x = num/den``.
+
+    With ``C = n_C / d_C = (Kd s^2 + Kp s + Ki) / s`` (``(Kd s + Kp) / 1`` for a PD, whose ``s``
+    would otherwise cancel into a spurious root at 0) the loop closes as
+    ``Z_r(s) (d_C den_P + n_C num_P) den_F + num_F n_C num_P = 0``. Sampling, the sensor filter and
+    the operator are left out: a loop unstable here is unstable in the run; one stable here with a
+    good damping ratio is what the discrete loop needs to have a chance. For the design of a
+    configuration, not a check ``validate`` makes.
+    """
+    num_p, den_p = (np.asarray(p, float) for p in plant)
+    num_f, den_f = (np.asarray(p, float) for p in tissue)
+    pid_num, pid_den = (np.array([kd, kp]), np.array([1.0])) if ki == 0.0 else (np.array([kd, kp, ki]), np.array([1.0, 0.0]))
+    tracking = np.polyadd(np.polymul(pid_den, den_p), np.polymul(pid_num, num_p))
+    characteristic = np.polyadd(np.polymul(np.polymul(np.asarray(model, float), tracking), den_f),
+                                np.polymul(num_f, np.polymul(pid_num, num_p)))
+    return np.roots(np.trim_zeros(characteristic, "f"))
+
+
 def check_rates(run: RunConfig, world: BaseModel | None, devices: dict[str, BaseModel],
                 simulated: dict[str, BaseModel] | None = None) -> list[ConfigIssue]:
     """Issues for a physics rate that is not a multiple of the control rate and for unstable PID loops.
