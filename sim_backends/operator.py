@@ -1,10 +1,17 @@
-"""The human operator's arm holding the master handle: eq. (6) driven by the muscle force of eq. (8).
+"""The human operator's arm holding the master handle.
+
+The paper's simulation (``force.profile: cosine``, ``Operator``): eq. (6) driven by the muscle
+force of eq. (8),
 
     f_h = f_h*(t) - (m_h x_m'' + c_h x_m' + k_h x_m)                      (6)
     f_h*(t) = mean - amplitude cos(w t)   (eq. 8: 5 - 5 cos(0.05 pi t) N)   (8)
 
 ``f_h`` is the force the hand applies to the handle along ``axis``; ``x_m`` is measured from the
 handle's start, where the arm is at rest.
+
+The experiments' operator (``force.profile: regulated``, ``TaskOperator``): the same arm, holding
+a force profile by feel (``RegulatedForce``), optionally drawing a line along a second axis
+(``DrawTask``), one virtual participant per seed (``OperatorVariability``).
 """
 
 from __future__ import annotations

@@ -99,6 +99,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "contact_episodes",
     "firm_contact_start_s",
     "firm_contact_s",
+    "fh_heart_amplitude_n",
     "max_fh_n",
     "max_fe_n",
     "cycles",

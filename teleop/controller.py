@@ -51,7 +51,9 @@ class _FollowAxis:
 
 
 class Controller:
-    """The switched-impedance teleoperation controller (Cheng & Tavakoli), for one robot pair."""
+    """The switched-impedance teleoperation controller (Cheng & Tavakoli), for one robot pair; or,
+    with ``scheme: direct_force_reflection``, the baseline it is compared with
+    (``teleop.force_reflection``), in the same cycle."""
 
     def __init__(self, config: ControllerConfig, master_axes: tuple[str, ...], slave_axes: tuple[str, ...],
                  force_limit_n: float | None = None) -> None:
@@ -70,6 +72,8 @@ class Controller:
         self._slave_efforts = [0.0] * len(slave_axes)
         kf = config.force_scale
         m, s = config.master, config.slave
+        #: the axis the heart moves along: switched impedance, or force reflection (the baseline)
+        self.switched: SwitchedAxis | ForceReflectionAxis
         self._channels: list[SwitchedAxis | ForceReflectionAxis | _FollowAxis]
         if config.scheme == "direct_force_reflection":
             admittance = (config.force_reflection.master or m.no_contact).impedance()

@@ -239,6 +239,19 @@ def test_metric_keys_and_types(metrics):
         assert type(value) is (int if key in ("contact_episodes", "cycles") else float), key
 
 
+def test_the_operator_force_at_the_heart_frequency_is_measured_over_the_touching_phase():
+    """A 0.3 N heartbeat in f_h while in contact (first to last contact sample) reads 0.3 N; the
+    synthetic run's f_h has none (its slow sine and noise only)."""
+    quiet = analysis.compute_metrics(synthetic_run(), KF)
+    assert quiet["fh_heart_amplitude_n"] < 0.01
+    table = synthetic_run()
+    touching = np.flatnonzero(table["contact"] > 0.5)
+    span = slice(touching[0], touching[-1] + 1)
+    table["hand_force_x_n"] = table["hand_force_x_n"].copy()
+    table["hand_force_x_n"][span] += 0.3 * np.sin(W_HEART * table["time_s"][span])
+    assert analysis.compute_metrics(table, KF)["fh_heart_amplitude_n"] == pytest.approx(0.3, rel=0.03)
+
+
 def test_metrics_known_answers(run, metrics):
     t = run["time_s"]
     firm = (t >= FIRM[0] - 1e-9) & (t < FIRM[1] - 1e-9)
