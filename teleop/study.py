@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import shutil
 from collections.abc import Callable, Mapping
@@ -183,11 +184,12 @@ def _mean_std(values: list[float]) -> dict[str, float]:
 
 
 def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per condition: mean and std of each score over trials; the paired t-tests; the f_h ratio."""
+    """Per condition (keys ``compensated``, ``baseline``): mean and std of each score over trials;
+    ``p_values``, the paired t-tests; ``fh_heart_amplitude_ratio``."""
     from scipy import stats
 
     by_condition = {c: sorted((s for s in scores if s["condition"] == c), key=lambda s: s["seed"]) for c in CONDITIONS}
-    summary: dict[str, Any] = {"conditions": {}}
+    summary: dict[str, Any] = {}
     for condition, trials in by_condition.items():
         entry: dict[str, Any] = {name: _mean_std([t[name] for t in trials]) for name in SCORES}
         for force in ("operator_force_x_n", "tissue_force_x_n"):
@@ -196,7 +198,7 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
         entry["trials"] = len(trials)
         entry["completed"] = sum(1 for t in trials if t["completed"])
         entry["safety_faults"] = sum(1 for t in trials if t["faults"])
-        summary["conditions"][condition] = entry
+        summary[condition] = entry
     compensated, baseline = by_condition["compensated"], by_condition["baseline"]
     paired = [(c, b) for c, b in zip(compensated, baseline) if c["seed"] == b["seed"]]
     p_values = {}
@@ -209,8 +211,8 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
         else:
             p_values[name] = float(stats.ttest_rel(a[ok], b[ok]).pvalue)
     summary["p_values"] = p_values
-    comp_fh = summary["conditions"]["compensated"]["fh_heart_amplitude_n"]["mean"]
-    base_fh = summary["conditions"]["baseline"]["fh_heart_amplitude_n"]["mean"]
+    comp_fh = summary["compensated"]["fh_heart_amplitude_n"]["mean"]
+    base_fh = summary["baseline"]["fh_heart_amplitude_n"]["mean"]
     summary["fh_heart_amplitude_ratio"] = base_fh / comp_fh if comp_fh and math.isfinite(comp_fh) else math.nan
     return summary
 
@@ -232,7 +234,9 @@ def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrid
     todo = plan(loaded, trials)
     first_seed = loaded.run.seed
     scores: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+    # Spawned, not forked, workers: a fork copies the parent's threads' locks (polars' thread pool,
+    # a telemetry writer) held mid-operation, and the child can deadlock on them.
+    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [
             pool.submit(run_trial, str(config), trial, tuple(overrides), simulate,
                         str(out / "trials" / f"{trial.condition}_seed{trial.seed}"),
@@ -300,8 +304,8 @@ def _p(value: float | None) -> str:
 
 def markdown_tables(study: Mapping[str, Any]) -> str:
     """Tables 6 and 7 and the operator-feel metric, beside the paper's, as Markdown."""
-    c = study["conditions"]["compensated"]
-    b = study["conditions"]["baseline"]
+    c = study["compensated"]
+    b = study["baseline"]
     p = study["p_values"]
     paper = PAPER
 

@@ -83,7 +83,7 @@ def test_the_summary_pairs_trials_by_seed_and_uses_a_paired_two_sided_t_test() -
     summary = study.summarize(scores[::-1])  # order does not matter: pairs are by seed
     assert summary["p_values"]["drawing_time_s"] == pytest.approx(stats.ttest_rel(comp_t, base_t).pvalue)
     assert summary["p_values"]["break_points"] == pytest.approx(stats.ttest_rel(comp_b, base_b).pvalue)
-    c = summary["conditions"]["compensated"]
+    c = summary["compensated"]
     assert c["drawing_time_s"]["mean"] == pytest.approx(np.mean(comp_t))
     assert c["drawing_time_s"]["std"] == pytest.approx(np.std(comp_t, ddof=1))
     assert summary["fh_heart_amplitude_ratio"] == pytest.approx(150.0)
@@ -112,11 +112,11 @@ def test_a_short_study_end_to_end(tmp_path: Path) -> None:
                  "--jobs", "2", "--no-progress", "--set", "duration_s=50"]) == 0
     result = json.loads((out / "study.json").read_text())
     for condition in ("compensated", "baseline"):
-        entry = result["conditions"][condition]
+        entry = result[condition]
         for name in ("drawing_time_s", "break_points"):
             assert set(entry[name]) == {"mean", "std"}
         assert entry["completed"] == 3 and entry["safety_faults"] == 0
-    c, b = result["conditions"]["compensated"], result["conditions"]["baseline"]
+    c, b = result["compensated"], result["baseline"]
     assert c["break_points"]["mean"] < b["break_points"]["mean"]
     assert c["drawing_time_s"]["mean"] < b["drawing_time_s"]["mean"]
     assert result["p_values"]["drawing_time_s"] < 0.05 and result["p_values"]["break_points"] < 0.05
