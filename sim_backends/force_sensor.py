@@ -40,7 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from scipy import signal
 
-from drivers import ForceSensor, Wrench
+from drivers import DeviceState, ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
 from sim_backends.plant import _literal
 from sim_backends.world import WORLD_AXES, world_from
@@ -49,6 +49,7 @@ Six = tuple[float, float, float, float, float, float]
 _BLOCK = 4096
 _floor = math.floor
 _new_wrench = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
+_ACTIVE = DeviceState.ACTIVE
 
 
 class ForceSensorConfig(BaseModel):
@@ -331,6 +332,16 @@ class SimForceSensor(ForceSensor):
     # -- ForceSensor ----------------------------------------------------------------------------
     def _on_configure(self) -> None:
         self._chain.physics_step(self.world.time_s, on_grid=False)
+
+    def read_wrench(self) -> Wrench:
+        # ``ForceSensor.read_wrench`` with the state check and _read_wrench written in: one Python
+        # call a read rather than two, twice a cycle. The check is the same (anything but ACTIVE
+        # raises DeviceStateError); a sensor with injected faults reads through _read_faulty.
+        if self._state is not _ACTIVE:
+            self._require("read_wrench", _ACTIVE)
+        if self._injected_faults:
+            return self._read_faulty()
+        return self._chain.latest
 
     def _read_wrench(self) -> Wrench:
         return self._chain.latest

@@ -8,13 +8,14 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from drivers import CommandError, Robot, RobotCommand, RobotState
+from drivers import CommandError, DeviceState, Robot, RobotCommand, RobotState
 from sim_backends.plant import LinearAxis
 from sim_backends.world import world_from
 
 _isfinite = math.isfinite
 # RobotState from a 3-tuple without the NamedTuple's Python-level __new__: read_state runs twice a cycle
 _new_tuple = tuple.__new__
+_ACTIVE = DeviceState.ACTIVE
 
 
 class SimRobotConfig(BaseModel):
@@ -74,10 +75,35 @@ class SimRobot(Robot):
     def _on_shutdown(self) -> None:
         self._body.efforts[:] = [0.0] * len(self._plants)
 
-    def _read_state(self) -> RobotState:
+    # read_state and write_command: ``Robot``'s, with the state check and the one-axis case (the
+    # paper's simulation) written in, so that each of the loop's two reads and two writes a cycle
+    # is one Python call rather than two. The check is the same: anything but ACTIVE raises
+    # DeviceStateError. Several axes go through _read_state / _write_command, as before.
+    def read_state(self) -> RobotState:
+        if self._state is not _ACTIVE:
+            self._require("read_state", _ACTIVE)
         p = self._single_plant
-        if p is not None:  # one axis: skip the comprehensions
+        if p is not None:
             return _new_tuple(RobotState, (self.world.now_s, (p.position_m,), (p.velocity_m_s,)))
+        return self._read_state()
+
+    def write_command(self, command: RobotCommand) -> None:
+        if self._state is not _ACTIVE:
+            self._require("write_command", _ACTIVE)
+        efforts = command[1]  # RobotCommand is (timestamp_s, efforts): indexing costs less than the field name
+        if self._single_plant is None or len(efforts) != 1:
+            self._write_command(command)  # several axes, or a command of the wrong length (refused there)
+            return
+        effort = efforts[0]  # _write_command's loops for one axis, unrolled
+        if not _isfinite(effort):
+            raise CommandError(f"{self.name}: effort for axis {self.axis_names[0]!r} is {effort}, not finite")
+        limit = self._limits[0]
+        if effort > limit or effort < -limit:
+            self.count("effort_saturated")
+            effort = limit if effort > 0 else -limit
+        self._latched[0] = effort
+
+    def _read_state(self) -> RobotState:
         plants = self._plants
         return _new_tuple(RobotState, (
             self.world.now_s,
@@ -86,23 +112,13 @@ class SimRobot(Robot):
         ))
 
     def _write_command(self, command: RobotCommand) -> None:
-        efforts = command[1]  # RobotCommand is (timestamp_s, efforts): indexing costs less than the field name
+        efforts = command[1]
         n = self._n_axes
         if len(efforts) != n:
             raise CommandError(
                 f"{self.name}: command has {len(efforts)} efforts, the robot has {n} axes {self.axis_names}"
             )
         latched = self._latched
-        if n == 1:  # one axis (the paper's simulation): the loops below, unrolled
-            effort = efforts[0]
-            if not _isfinite(effort):
-                raise CommandError(f"{self.name}: effort for axis {self.axis_names[0]!r} is {effort}, not finite")
-            limit = self._limits[0]
-            if effort > limit or effort < -limit:
-                self.count("effort_saturated")
-                effort = limit if effort > 0 else -limit
-            latched[0] = effort
-            return
         for i, effort in enumerate(efforts):  # refuse the whole command before any of it takes effect
             if not _isfinite(effort):
                 raise CommandError(f"{self.name}: effort for axis {self.axis_names[i]!r} is {effort}, not finite")
