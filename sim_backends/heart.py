@@ -13,6 +13,7 @@ default to none, which is the paper's simulation.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -63,12 +64,11 @@ class HeartMotion:
             terms.append((config.respiration.amplitude_m, config.respiration.frequency_rad_s, 0.0))
         self._terms = tuple(terms)
         # The world asks for position and velocity every physics step: with one term (eq. 9, the
-        # paper's simulation) ``position_velocity`` skips the loop, with a * w precomputed (the loop
-        # computes the same product).
-        self._single: tuple[float, float, float, float] | None = None
+        # paper's simulation) ``position_velocity`` is replaced, for this instance, by a plain
+        # function with the term's constants in its closure (``_one_term``): no loop, no attribute
+        # lookups, no bound method; a * w precomputed (the loop computes the same product).
         if len(self._terms) == 1:
-            a, w, p = self._terms[0]
-            self._single = (a, w, p, a * w)
+            self.position_velocity = _one_term(self._offset, *self._terms[0])
 
     def position_m(self, t_s: float) -> float:
         return self._offset + sum(a * (1.0 - math.cos(w * t_s + p)) for a, w, p in self._terms)
@@ -88,11 +88,6 @@ class HeartMotion:
 
     def position_velocity(self, t_s: float) -> tuple[float, float]:
         """(position m, velocity m/s) at ``t_s``: ``kinematics`` without the acceleration."""
-        single = self._single
-        if single is not None:
-            a, w, p, aw = single
-            phase = w * t_s + p
-            return self._offset + a * (1.0 - _cos(phase)), 0.0 + aw * _sin(phase)
         x = self._offset
         v = 0.0
         for a, w, p in self._terms:
@@ -100,3 +95,15 @@ class HeartMotion:
             x += a * (1.0 - math.cos(phase))
             v += a * w * math.sin(phase)
         return x, v
+
+
+def _one_term(offset: float, a: float, w: float, p: float) -> Callable[[float], tuple[float, float]]:
+    """``HeartMotion.position_velocity`` for a single raised-cosine term: the same arithmetic, in the
+    same order, as the loop's first iteration from ``x = offset``, ``v = 0.0``."""
+    aw = a * w
+
+    def position_velocity(t_s: float) -> tuple[float, float]:
+        phase = w * t_s + p
+        return offset + a * (1.0 - _cos(phase)), 0.0 + aw * _sin(phase)
+
+    return position_velocity
