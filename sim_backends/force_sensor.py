@@ -209,9 +209,19 @@ def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[
         i = ch.index
         names += [f"plant{n}", f"noise{n}"]
         objects += [ch.plant, ch.noise]
+        # Terms that add a zero are left out (no tool weight, a massless tool, no bias: the paper's
+        # simulation): ``x + 0.0`` and ``x - 0.0 * a`` differ from ``x`` at most in the sign of a zero
+        # (a finite ``a``: the plant's acceleration is, its effort being finite and bounded), and the
+        # sign of a zero changes no comparison and no quantized output (``floor(+-0.0 / r + 0.5)``
+        # is 0 either way), so the samples stay bit-identical; the filter state may hold -0.0 for 0.0.
+        truth = f"external[{i}]"
+        if ch.weight_n != 0.0:
+            truth += f" + {c(ch.weight_n)}"
+        if ch.mass_kg != 0.0:
+            truth += f" - {c(ch.mass_kg)} * plant{n}.acceleration_m_s2"
         lines += [
             f"    # {WRENCH_AXES[i]}: true force through the sensor: external + tool weight - tool inertia",
-            f"    value = external[{i}] + {c(ch.weight_n)} - {c(ch.mass_kg)} * plant{n}.acceleration_m_s2",
+            f"    value = {truth}",
         ]
         for s, (b0, b1, b2, a1, a2, z) in enumerate(ch.stages):
             state = f"z{n}_{s}"
@@ -225,7 +235,7 @@ def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[
                 "    value = out",
             ]
         lines += [
-            f"    raw = value + {c(ch.bias)} + noise{n}[row]",
+            f"    raw = value + {c(ch.bias)} + noise{n}[row]" if ch.bias != 0.0 else f"    raw = value + noise{n}[row]",
             f"    if raw > {c(ch.limit)} or raw < {c(-ch.limit)}:",
             '        self.count("saturated")',
             f"        raw = {c(ch.limit)} if raw > 0 else {c(-ch.limit)}",
