@@ -293,13 +293,15 @@ class Service:
                         read_heart() if read_heart is not None else None,
                     )
                 else:
-                    readings = (read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
-                                read_heart() if read_heart is not None else None)
-                    if supervisor_check(t, k, *readings):
-                        command_m, command_s = controller.track(t, *readings, *supervisor.references(t),
-                                                                *supervisor.zero_effort())
+                    # the readings as locals, passed by position: no tuple to build and unpack twice a cycle
+                    master, slave = read_master(), read_slave()
+                    master_wrench, slave_wrench = read_master_wrench(), read_slave_wrench()
+                    heart = read_heart() if read_heart is not None else None
+                    if supervisor_check(t, k, master, slave, master_wrench, slave_wrench, heart):
+                        command_m, command_s = controller.track(t, master, slave, master_wrench, slave_wrench, heart,
+                                                                *supervisor.references(t), *supervisor.zero_effort())
                     else:
-                        command_m, command_s = update(t, *readings)
+                        command_m, command_s = update(t, master, slave, master_wrench, slave_wrench, heart)
                         supervisor_after_update(t, k)
                 write_master(command_m)
                 write_slave(command_s)
