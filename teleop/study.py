@@ -220,7 +220,8 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
 def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrides: tuple[str, ...] = (),
               simulate: bool = False, jobs: int = 1, keep_telemetry: bool = False,
               progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run every trial (``jobs`` at a time, in worker processes), score them, write ``study.json``.
+    """Run every trial (``jobs`` at a time, in worker processes), score them, write ``study.json``,
+    ``study.md``, the figures, and ``trials.jsonl`` (each trial's score as it finishes).
 
     Raises ``ConfigError`` if the config is not a drawing study.
     """
@@ -243,10 +244,16 @@ def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrid
                         keep_telemetry or trial.seed == first_seed)
             for trial in todo
         ]
-        for done, future in enumerate(as_completed(futures), start=1):
-            scores.append(future.result())
-            if progress is not None:
-                progress(done, len(futures))
+        # Each score is appended to trials.jsonl as it arrives, so a study stopped part way (a
+        # failed trial, Ctrl-C) keeps the trials it finished.
+        with (out / "trials.jsonl").open("w") as record:
+            for done, future in enumerate(as_completed(futures), start=1):
+                score = future.result()
+                scores.append(score)
+                record.write(json.dumps(_json_safe(score)) + "\n")
+                record.flush()
+                if progress is not None:
+                    progress(done, len(futures))
     summary = summarize(scores)
     study = {
         "config": str(config),

@@ -122,6 +122,7 @@ def test_a_short_study_end_to_end(tmp_path: Path) -> None:
     assert result["p_values"]["drawing_time_s"] < 0.05 and result["p_values"]["break_points"] < 0.05
     assert result["fh_heart_amplitude_ratio"] >= 10.0
     assert len(result["trial_scores"]) == 6
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 6
     for name in ("study.md", "fig10_baseline.png", "fig11_compensated.png"):
         assert (out / name).stat().st_size > 0
     # the first seed's telemetry is kept for the figures; the others are scored and removed
