@@ -276,6 +276,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_INVALID_CONFIG
+    except Exception as exc:  # noqa: BLE001 - a trial failed: say so, and where the finished ones are
+        print(f"study failed: {type(exc).__name__}: {exc}; the trials that finished are in {out / 'trials.jsonl'}",
+              file=sys.stderr)
+        return EXIT_RUNTIME
     finally:
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]

@@ -128,3 +128,38 @@ def test_a_short_study_end_to_end(tmp_path: Path) -> None:
     # the first seed's telemetry is kept for the figures; the others are scored and removed
     kept = sorted(p.parent.name for p in (out / "trials").glob("*/telemetry.csv"))
     assert kept == ["baseline_seed1", "compensated_seed1"]
+
+
+
+def test_a_failing_trial_fails_the_study_with_its_error_and_keeps_the_finished_trials(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trials run in process here, in submission order, and the third one raises: the study exits
+    1 naming the error, and trials.jsonl holds the two that finished."""
+    from concurrent.futures import Future
+
+    class InlinePool:
+        def __init__(self, **_: object) -> None: ...
+        def __enter__(self) -> "InlinePool": return self
+        def __exit__(self, *_: object) -> None: ...
+
+        def submit(self, fn, *args):  # type: ignore[no-untyped-def]
+            future: Future = Future()
+            try:
+                future.set_result(fn(*args))
+            except Exception as exc:  # noqa: BLE001 - handed to the future, as a pool does
+                future.set_exception(exc)
+            return future
+
+    def fake_trial(config, trial, overrides, simulate, out_dir, keep):  # type: ignore[no-untyped-def]
+        if trial.seed == 2:
+            raise RuntimeError("trial failed")
+        return {**_fake_score(trial.condition, trial.seed, 20.0, 0, 0.01), "participant": {}}
+
+    monkeypatch.setattr(study, "ProcessPoolExecutor", InlinePool)
+    monkeypatch.setattr(study, "as_completed", lambda futures: iter(futures))
+    monkeypatch.setattr(study, "run_trial", fake_trial)
+    out = tmp_path / "study"
+    assert main(["study", "configs/study_line.yaml", "--trials", "2", "--out", str(out), "--no-progress"]) == 1
+    assert "study failed: RuntimeError: trial failed" in capsys.readouterr().err
+    finished = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert [(t["condition"], t["seed"]) for t in finished] == [("compensated", 1), ("baseline", 1)]
