@@ -93,18 +93,35 @@ class RegulatedForce(BaseModel):
 
     def target_n(self, t_s: float) -> float | None:
         """The force she aims for at ``t_s``, or None once the profile is over (she leaves)."""
-        start = 0.0
-        previous = self.segments[0].force_n
+        return self.as_function()(t_s)
+
+    def as_function(self) -> Callable[[float], float | None]:
+        """``target_n`` as a plain function over plain values (the per-physics-step path: see
+        ``CosineForce.as_function``)."""
+        ends, forces, starts, previous = [], [], [], []
+        elapsed, last = 0.0, self.segments[0].force_n
         for segment in self.segments:
-            if t_s < start + segment.duration_s:
-                into = t_s - start
-                if into < self.transition_s and segment.force_n != previous:
-                    w = 0.5 - 0.5 * math.cos(math.pi * into / self.transition_s)
-                    return previous + w * (segment.force_n - previous)
-                return segment.force_n
-            start += segment.duration_s
-            previous = segment.force_n
-        return None
+            starts.append(elapsed)
+            elapsed += segment.duration_s
+            ends.append(elapsed)
+            forces.append(segment.force_n)
+            previous.append(last)
+            last = segment.force_n
+        plan = tuple(zip(ends, starts, forces, previous))
+        transition = self.transition_s
+        cos, pi = math.cos, math.pi
+
+        def target_n(t_s: float) -> float | None:
+            for end, start, force, before in plan:
+                if t_s < end:
+                    into = t_s - start
+                    if into < transition and force != before:
+                        w = 0.5 - 0.5 * cos(pi * into / transition)
+                        return before + w * (force - before)
+                    return force
+            return None
+
+        return target_n
 
 
 class DrawTask(BaseModel):
@@ -213,7 +230,7 @@ class TaskOperator:
             "arm_stiffness_n_per_m": config.stiffness_n_per_m * (1.0 + variability.stiffness_fraction * draws[3]),
             "reaction_delay_s": delay_s,
         }
-        self._profile = profile
+        self._target_n = profile.as_function()
         self._force_scale = self.participant["force_scale"]
         self._gain = self.participant["gain_m_per_n_s"]
         self._max_speed = profile.max_speed_m_s
@@ -223,17 +240,24 @@ class TaskOperator:
         self._dt = dt_s
         # the force she felt, reaction_delay_s ago: a ring of past hand forces, one per physics step
         self._felt = [0.0] * max(1, round(delay_s / dt_s))
+        self._felt_length = len(self._felt)
         self._felt_index = 0
         self._intent_m = 0.0
         self.hand_force_n = 0.0
         self.target_n = 0.0
-        self.draw = config.draw
-        self._draw_speed = config.draw.hand_speed_m_s * self.participant["speed_scale"] if config.draw else 0.0
+        self.draw = draw = config.draw
+        self._draw_speed = draw.hand_speed_m_s * self.participant["speed_scale"] if draw else 0.0
+        # the task's thresholds as plain floats: _draw_step reads them every physics step
+        self._contact_fraction = draw.felt_contact_fraction if draw else 0.0
+        self._start_after_s = draw.start_after_s if draw else 0.0
+        self._resume_after_s = draw.resume_after_s if draw else 0.0
+        self._ink_force_n = draw.ink_force_n if draw else 0.0
+        self._line_length_m = draw.length_m if draw else 0.0
         self._draw_intent_m = 0.0
         self._felt_contact_s = 0.0
         self._perceived_n = 0.0
-        self._perception_weight = (1.0 - math.exp(-dt_s / config.draw.perception_time_constant_s)
-                                   if config.draw and config.draw.perception_time_constant_s > 0.0 else 1.0)
+        self._perception_weight = (1.0 - math.exp(-dt_s / draw.perception_time_constant_s)
+                                   if draw and draw.perception_time_constant_s > 0.0 else 1.0)
         self.drawing = False
         self.started = False  # she has begun the line
         self.line_length_m = 0.0
@@ -257,7 +281,7 @@ class TaskOperator:
 
     def step(self, t_s: float) -> None:
         felt = self._felt[self._felt_index]
-        target = self._profile.target_n(t_s)
+        target = self._target_n(t_s)
         if target is None or self.line_done:
             self.target_n = 0.0
             # she lets go: back to where her hand started, and rests there
@@ -271,19 +295,18 @@ class TaskOperator:
         h = self._handle
         force = self._k * (self._intent_m - h.position_m) + self._c * (v_d - h.velocity_m_s) - self._m * h.acceleration_m_s2
         self._felt[self._felt_index] = force
-        self._felt_index = (self._felt_index + 1) % len(self._felt)
+        self._felt_index = (self._felt_index + 1) % self._felt_length
         self.hand_force_n = self._forces[self._axis] = force
         if self.draw is not None:
             self._draw_step(felt)
 
     def _draw_step(self, felt_n: float) -> None:
-        draw = self.draw
         perceived = self._perceived_n = self._perceived_n + self._perception_weight * (felt_n - self._perceived_n)
         believes_contact = (not self.line_done and self.target_n > 0.0
-                            and perceived >= draw.felt_contact_fraction * self.target_n)
+                            and perceived >= self._contact_fraction * self.target_n)
         if believes_contact:
             self._felt_contact_s += self._dt
-            if self._felt_contact_s >= (draw.resume_after_s if self.started else draw.start_after_s):
+            if self._felt_contact_s >= (self._resume_after_s if self.started else self._start_after_s):
                 self.drawing = self.started = True
         else:
             self._felt_contact_s = 0.0
@@ -295,8 +318,8 @@ class TaskOperator:
                  - self._m * h.acceleration_m_s2)
         self.draw_hand_force_n = self._forces[self._draw_axis] = force
         slave_m = self._slave_draw.position_m
-        if self._tissue.contact_force_n >= draw.ink_force_n:
+        if self._tissue.contact_force_n >= self._ink_force_n:
             self.line_length_m += abs(slave_m - self._slave_draw_last_m)
-            if self.line_length_m >= draw.length_m:
+            if self.line_length_m >= self._line_length_m:
                 self.line_done = True
         self._slave_draw_last_m = slave_m

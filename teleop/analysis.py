@@ -75,9 +75,11 @@ __all__ = [
     "firm_contact_interval",
     "load_telemetry",
     "low_frequency_amplitude",
+    "json_value",
     "metrics_from_json",
     "metrics_to_json",
     "naive_fft_amplitude",
+    "sample_period",
     "sinusoid_amplitude",
     "sinusoid_amplitude_lsq",
     "spectral_peak",
@@ -186,7 +188,7 @@ def contact_episodes(contact: Any) -> int:
     return len(contact_runs(contact))
 
 
-def _sample_period(time: np.ndarray) -> float:
+def sample_period(time: np.ndarray) -> float:
     """Median spacing of ``time`` (NaN if fewer than two finite samples)."""
     t = np.asarray(time, dtype=np.float64)
     d = np.diff(t)
@@ -217,7 +219,7 @@ def firm_contact_interval(contact: Any, time: Any) -> tuple[int, int]:
         raise ValueError("contact and time must have the same length")
     if not runs:
         return (0, 0)
-    period = _sample_period(t)
+    period = sample_period(t)
     unit = period if math.isfinite(period) and period > 0 else 1.0
     best, best_len = runs[0], -math.inf
     for start, stop in runs:
@@ -542,7 +544,7 @@ def analyze_spectra(table: Any, force_scale: float, axis: str = "x",
     xs_all = column(table, f"slave_position_{axis}_m")
     xm_all = column(table, f"master_position_{axis}_m")
     heart_all, heart_name = heart_signal(table)
-    period = _sample_period(time[start:stop]) if stop - start >= 2 else nan
+    period = sample_period(time[start:stop]) if stop - start >= 2 else nan
     window = _run_duration(time, start, stop, period)
 
     def seg(a: np.ndarray | None) -> np.ndarray | None:
@@ -701,11 +703,11 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
     touching = np.flatnonzero(_contact_mask(contact)) if contact is not None else np.array([], dtype=int)
     if fh is not None and touching.size and math.isfinite(spec.heart_frequency_hz):
         span = _fill_gaps(fh[touching[0]:touching[-1] + 1])
-        span_period = _sample_period(time[touching[0]:touching[-1] + 1]) if touching.size >= 2 else nan
+        span_period = sample_period(time[touching[0]:touching[-1] + 1]) if touching.size >= 2 else nan
         if span is not None and span.size >= _MIN_SAMPLES and math.isfinite(span_period):
             fh_heart = sinusoid_amplitude(span, span_period, spec.heart_frequency_hz, detrend=True)
 
-    period = _sample_period(time)
+    period = sample_period(time)
     cycle = column(table, "cycle")
     if cycle is not None:
         cyc_ok = np.flatnonzero(np.isfinite(cycle) & np.isfinite(time))
@@ -756,10 +758,10 @@ def metrics_to_json(metrics: Mapping[str, Any]) -> dict[str, float | int | None]
 
     ``json.dumps(metrics_to_json(m), allow_nan=False)`` always succeeds.
     """
-    return {key: _json_value(value) for key, value in metrics.items()}
+    return {key: json_value(value) for key, value in metrics.items()}
 
 
-def _json_value(value: Any) -> Any:
+def json_value(value: Any) -> Any:
     """Numbers as JSON numbers (non-finite as null); strings as they are; lists and mappings
     (the safety report's fault records) value by value."""
     if value is None or isinstance(value, str):
@@ -769,9 +771,9 @@ def _json_value(value: Any) -> Any:
     if isinstance(value, (int, np.integer)):
         return int(value)
     if isinstance(value, Mapping):
-        return {k: _json_value(v) for k, v in value.items()}
+        return {k: json_value(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_value(v) for v in value]
+        return [json_value(v) for v in value]
     v = float(value)
     return v if math.isfinite(v) else None
 

@@ -258,21 +258,20 @@ def cmd_study(args: argparse.Namespace) -> int:
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
     if loaded is None:
         return EXIT_INVALID_CONFIG
-    problems = study.check_study_config(loaded)
-    if problems:
-        print(str(ConfigError(problems, str(args.config))), file=sys.stderr)
-        return EXIT_INVALID_CONFIG
-    trials = args.trials if args.trials is not None else loaded.run.study.trials
-    if trials < 2:
-        print(f"--trials {trials}: a paired t-test needs at least 2 trials per condition", file=sys.stderr)
-        return EXIT_INVALID_CONFIG
     out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    progress = None if args.no_progress else _progress_bar(f"{loaded.run.name}: {2 * trials} trials")
+    bar: Any = None
+
+    def progress(done: int, total: int) -> None:
+        nonlocal bar  # opened when the trials start: an invalid study prints only its error
+        if bar is None:
+            bar = _progress_bar(f"{loaded.run.name}: {total} trials")
+        bar(done, total)
+
     try:
-        result = study.run_study(args.config, trials, out, overrides=tuple(args.overrides),
+        result = study.run_study(args.config, args.trials, out, overrides=tuple(args.overrides),
                                  simulate=args.backend == "sim", jobs=jobs, keep_telemetry=args.keep_telemetry,
-                                 progress=progress)
+                                 progress=None if args.no_progress else progress)
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_INVALID_CONFIG
@@ -281,8 +280,8 @@ def cmd_study(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_RUNTIME
     finally:
-        if progress is not None:
-            progress.close()  # type: ignore[attr-defined]
+        if bar is not None:
+            bar.close()
     print(study.markdown_tables(result))
     print(f"results in {out}/ (study.json, study.md, fig10_baseline.png, fig11_compensated.png)")
     return EXIT_OK

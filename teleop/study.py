@@ -99,13 +99,6 @@ def check_study_config(loaded: LoadedConfig) -> list[ConfigIssue]:
 
 # -- scoring --------------------------------------------------------------------------------------
 
-def _runs_below(mask_below: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) index runs where ``mask_below`` is True."""
-    padded = np.concatenate(([False], mask_below, [False]))
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
-
-
 def score_trial(table: Mapping[str, Any], *, line_length_m: float, ink_force_n: float, min_break_s: float,
                 heart_frequency_rad_s: float, axis: str = "x") -> dict[str, Any]:
     """One trial's scores from its telemetry (module docstring)."""
@@ -122,9 +115,9 @@ def score_trial(table: Mapping[str, Any], *, line_length_m: float, ink_force_n: 
     done = np.flatnonzero(line >= line_length_m)
     completed = done.size > 0
     stop = int(done[0]) + 1 if completed else time.size
-    period = float(np.median(np.diff(time))) if time.size > 1 else nan
+    period = analysis.sample_period(time)
     lifted = tissue_true[start:stop] < ink_force_n
-    breaks = sum(1 for a, b in _runs_below(lifted) if (b - a) * period >= min_break_s)
+    breaks = sum(1 for a, b in analysis.contact_runs(lifted) if (b - a) * period >= min_break_s)
     fh = np.asarray(table[f"hand_force_{axis}_n"], dtype=np.float64)[start:stop]
     fe = np.asarray(table[f"tissue_force_{axis}_n"], dtype=np.float64)[start:stop]
     amplitude = (analysis.sinusoid_amplitude(fh, period, heart_frequency_rad_s / (2.0 * math.pi), detrend=True)
@@ -217,24 +210,32 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
-def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrides: tuple[str, ...] = (),
+def run_study(config: str | os.PathLike[str], trials: int | None, out: Path, *, overrides: tuple[str, ...] = (),
               simulate: bool = False, jobs: int = 1, keep_telemetry: bool = False,
               progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run every trial (``jobs`` at a time, in worker processes), score them, write ``study.json``,
     ``study.md``, the figures, and ``trials.jsonl`` (each trial's score as it finishes).
 
-    Raises ``ConfigError`` if the config is not a drawing study.
+    ``trials`` per condition, or the config's ``study.trials`` if None. Raises ``ConfigError`` if
+    the config is not a drawing study or there are fewer than two trials.
     """
     loaded = load_config(config, list(overrides), simulate=simulate)
     problems = check_study_config(loaded)
+    if trials is None and loaded.run.study is not None:
+        trials = loaded.run.study.trials
+    if trials is not None and trials < 2:
+        problems.append(ConfigIssue("--trials", f"{trials}: a paired t-test needs at least 2 trials per condition"))
     if problems:
         raise ConfigError(problems, str(config))
+    assert trials is not None
     for condition in CONDITIONS:  # every condition's config is valid before anything runs
         load_config(config, [*overrides, *trial_overrides(loaded, condition, loaded.run.seed)], simulate=simulate)
     out.mkdir(parents=True, exist_ok=True)
     todo = plan(loaded, trials)
     first_seed = loaded.run.seed
     scores: list[dict[str, Any]] = []
+    if progress is not None:
+        progress(0, len(todo))  # valid, and starting
     # Spawned, not forked, workers: a fork copies the parent's threads' locks (polars' thread pool,
     # a telemetry writer) held mid-operation, and the child can deadlock on them.
     with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -250,7 +251,7 @@ def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrid
             for done, future in enumerate(as_completed(futures), start=1):
                 score = future.result()
                 scores.append(score)
-                record.write(json.dumps(_json_safe(score)) + "\n")
+                record.write(json.dumps(analysis.json_value(score)) + "\n")
                 record.flush()
                 if progress is not None:
                     progress(done, len(futures))
@@ -265,7 +266,7 @@ def run_study(config: str | os.PathLike[str], trials: int, out: Path, *, overrid
         "paper": PAPER,
         "trial_scores": sorted(scores, key=lambda s: (s["condition"], s["seed"])),
     }
-    (out / "study.json").write_text(json.dumps(_json_safe(study), indent=2) + "\n")
+    (out / "study.json").write_text(json.dumps(analysis.json_value(study), indent=2) + "\n")
     (out / "study.md").write_text(markdown_tables(study))
     _plot_first_pair(study, out)
     return study
@@ -282,16 +283,6 @@ def _plot_first_pair(study: Mapping[str, Any], out: Path) -> None:
             what = "without" if condition == "baseline" else "with"
             plots.plot_drawing_trial(analysis.load_telemetry(telemetry), out / figure,
                                      title=f"Drawing {what} motion compensation (seed {seed})")
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 # -- report ---------------------------------------------------------------------------------------
