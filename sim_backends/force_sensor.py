@@ -24,9 +24,8 @@ Speed: the force channels along the axes the robot moves on are computed sample 
 others (the torques, and forces across the robot's axes) see a constant true value, so the
 filter leaves them at that value exactly, and their noisy, clipped, quantized outputs are computed
 ahead in vectorized blocks. The result is the same sample for sample. The per-sample path lives
-in ``_SampleChain``, one small class with ``__slots__`` for both vendors' sensors, whose
-``physics_step`` is generated per sensor as straight-line arithmetic with the filter
-coefficients, limits and resolutions written in (``_compile_physics_step``).
+in ``_SampleChain``, one small class for both vendors' sensors, compiled with the rest of the
+cycle (README, Speed).
 """
 
 from __future__ import annotations
@@ -34,88 +33,52 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from scipy import signal
 
 from drivers import DeviceState, ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
-from sim_backends.plant import _literal
+from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
+    ATIGammaConfig,
+    ForceSensorConfig,
+    JR3Config,
+    Six,
+)
+from sim_backends.plant import LinearAxis
 from sim_backends.world import WORLD_AXES, world_from
 
-Six = tuple[float, float, float, float, float, float]
 _BLOCK = 4096
 _floor = math.floor
 _new_wrench = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
 _ACTIVE = DeviceState.ACTIVE
 
 
-class ForceSensorConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    mounted_on: str = Field(description="the robot whose tool this sensor carries")
-    tool_mass_kg: float = Field(0.01, ge=0.0, description="mass beyond the sensor (tool, handle)")
-    sample_rate_hz: float = Field(gt=0.0)
-    filter_cutoff_hz: float | None = Field(500.0, gt=0.0)
-    filter_order: int = Field(2, ge=1, le=8)
-    noise_variance_n2: float | None = Field(None, ge=0.0, description="null: the world's noise.variance_n2")
-    torque_noise_variance_nm2: float | None = Field(None, ge=0.0, description="null: the world's noise.torque_variance_nm2")
-    bias: Six = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    rated_range: Six
-    resolution: Six
+class _FilterSection:
+    """One second-order section of the on-board filter (``a0 = 1``), with its state: transposed
+    direct form II."""
 
-    @field_validator("rated_range", "resolution")
-    @classmethod
-    def _positive(cls, value: Six) -> Six:
-        if any(v <= 0.0 for v in value):
-            raise ValueError("every axis must be > 0")
-        return value
-
-    @model_validator(mode="after")
-    def _filter_below_nyquist(self) -> ForceSensorConfig:
-        if self.filter_cutoff_hz is not None and self.filter_cutoff_hz >= self.sample_rate_hz / 2:
-            raise ValueError(f"filter_cutoff_hz ({self.filter_cutoff_hz:g} Hz) must be below half of sample_rate_hz "
-                             f"({self.sample_rate_hz / 2:g} Hz): a digital filter cannot cut off above Nyquist")
-        return self
+    def __init__(self, b0: float, b1: float, b2: float, a1: float, a2: float, z0: float, z1: float) -> None:
+        self.b0, self.b1, self.b2, self.a1, self.a2 = b0, b1, b2, a1, a2
+        self.z0, self.z1 = z0, z1
 
 
-class JR3Config(ForceSensorConfig):
-    """JR3 50M31 (the -I25 load rating): +-111 N in x and y, +-222 N in z, +-2.8 N·m; the DSP
-    receiver samples at 8 kHz and reports full scale as 16384 counts; filter 1 of its cascade of
-    on-board low-pass filters is at 500 Hz (the next ones at 125, 31.25, 7.8 Hz)."""
+class _DrivenChannel:
+    """What the per-sample path needs for one driven force channel, gathered once."""
 
-    sample_rate_hz: float = Field(8000.0, gt=0.0)
-    rated_range: Six = (111.0, 111.0, 222.0, 2.8, 2.8, 2.8)
-    resolution: Six = (111.0 / 16384, 111.0 / 16384, 222.0 / 16384, 2.8 / 16384, 2.8 / 16384, 2.8 / 16384)
-
-
-class ATIGammaConfig(ForceSensorConfig):
-    """ATI Gamma, SI-32-2.5 calibration: +-32 N in x and y, +-100 N in z, +-2.5 N·m; resolution
-    1/160 N, 1/80 N, 1/2000 N·m (x, y torque) and 1/4000 N·m (z torque); the Net F/T box streams
-    at up to 7 kHz and filters on board."""
-
-    sample_rate_hz: float = Field(7000.0, gt=0.0)
-    rated_range: Six = (32.0, 32.0, 100.0, 2.5, 2.5, 2.5)
-    resolution: Six = (1 / 160, 1 / 160, 1 / 80, 1 / 2000, 1 / 2000, 1 / 4000)
-
-
-class _DrivenChannel(NamedTuple):
-    """What the per-sample path needs for one driven force channel, gathered once (the generated
-    ``physics_step`` has the numbers written in and the objects in its closure)."""
-
-    index: int  # fx, fy, fz: 0, 1, 2
-    plant: Any  # the robot axis along it (its acceleration loads the tool's mass)
-    weight_n: float
-    mass_kg: float
-    bias: float
-    limit: float
-    resolution: float
-    #: the on-board filter, per second-order section (b0, b1, b2, a1, a2, [z0, z1]) with a0 = 1 and
-    #: the section's state, updated in place
-    stages: list[tuple[float, float, float, float, float, list[float]]]
-    #: this channel's noise for each row of the current block (refilled in place)
-    noise: list[float]
+    def __init__(self, index: int, plant: LinearAxis, weight_n: float, mass_kg: float, bias: float, limit: float,
+                 resolution: float, stages: list[_FilterSection]) -> None:
+        self.index = index  # fx, fy, fz: 0, 1, 2
+        self.plant = plant  # the robot axis along it (its acceleration loads the tool's mass)
+        self.weight_n = weight_n
+        self.mass_kg = mass_kg
+        self.bias = bias
+        self.limit = limit
+        self.resolution = resolution
+        self.stages = stages
+        #: this channel's noise for each row of the current block (refilled in place)
+        self.noise: list[float] = []
 
 
 class _SampleChain:
@@ -126,20 +89,11 @@ class _SampleChain:
     row: a block of rows was 4096 more lists and a float per row for every slot the sample
     overwrites, whose allocation and freeing cost more than the sampling between refills); per
     row, how many undriven channels saturated; per driven channel, its noise.
-
-    ``physics_step(t_s, on_grid=True)`` takes a sample into ``latest`` if one is due at ``t_s``;
-    with ``on_grid=False`` it takes one now and leaves the sample grid alone (configure and tare do
-    that). It is an instance attribute, generated for this sensor's channels (``_compile_physics_step``)
-    and bound to the chain, as ``LinearAxis.step`` is.
     """
 
-    __slots__ = ("channels", "undriven", "external", "offset", "block_row", "undriven_blocks", "saturated_ahead",
-                 "refill", "count",
-                 "t0_s", "period_s", "samples_taken", "next_sample_s", "tolerance_s", "next_due_s", "latest",
-                 "physics_step")
-
-    def __init__(self, channels: list[_DrivenChannel], undriven: list[int], external: list[float], refill: Any,
-                 count: Any, t0_s: float, period_s: float, tolerance_s: float, every_physics_step: bool = False) -> None:
+    def __init__(self, channels: list[_DrivenChannel], undriven: list[int], external: list[float],
+                 refill: Callable[[], None], count: Callable[..., None], t0_s: float, period_s: float,
+                 tolerance_s: float, every_physics_step: bool = False) -> None:
         self.channels = channels
         self.undriven = undriven  # fx..tz indices of the channels computed ahead
         self.external = external  # the world-frame force on the tool; the world updates it in place
@@ -150,112 +104,56 @@ class _SampleChain:
         self.refill = refill
         self.count = count
         # Sample k is due at t0 + k * period, computed from k so that rounding never accumulates.
-        # (t0, period and tolerance are written into physics_step as constants: set here only.)
         # every_physics_step: the grid is the world's physics grid from its start, so every on-grid
         # call is due; physics_step then skips the comparison and leaves this bookkeeping alone.
+        self.every_physics_step = every_physics_step
         self.t0_s = t0_s
         self.period_s = period_s
         self.samples_taken = 0
         self.next_sample_s = t0_s + period_s
         self.tolerance_s = tolerance_s
-        self.next_due_s = self.next_sample_s - tolerance_s  # the comparison physics_step makes
+        self.next_due_s = self.next_sample_s - tolerance_s
         self.latest = Wrench(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.physics_step: Callable[..., None] = _compile_physics_step(
-            channels, dict(zip(undriven, self.undriven_blocks)), external, t0_s, period_s, tolerance_s,
-            every_physics_step).__get__(self)
 
-
-def _constant(value: float) -> str:
-    """Source for exactly ``value``, in parentheses if negative so that ``x - (-c) * y`` reads as meant."""
-    text = _literal(value)
-    return f"({text})" if text.startswith("-") else text
-
-
-def _compile_physics_step(channels: list[_DrivenChannel], undriven_blocks: dict[int, list[float]], external: list[float],
-                          t0_s: float, period_s: float, tolerance_s: float, every_physics_step: bool) -> Callable[..., None]:
-    """Generate ``physics_step(self, t_s, on_grid=True)`` for one sensor: its driven channels written out.
-
-    The loops over channels and filter sections, and the tuple unpacking that feeds them, cost
-    more than the arithmetic (as for the plants, ``sim_backends.plant._compile_step``). Written
-    out with the constants in (``repr`` of every float, so the same values exactly) and the
-    operations in the same order as the chain describes them, the samples are the same bit for
-    bit. The objects a sample reads (plants, filter states, noise, the undriven outputs, the
-    external force) are the generated function's closure: the same lists, updated in place by the
-    world, ``tare`` and ``SimForceSensor._refill_blocks``.
-    """
-    c = _constant
-    names: list[str] = ["external"]
-    objects: list[Any] = [external]
-    lines = [] if every_physics_step else [
-        "    if on_grid:",
-        "        if t_s < self.next_due_s:",
-        "            return",
-        "        taken = self.samples_taken = self.samples_taken + 1",
-        f"        next_s = self.next_sample_s = {c(t0_s)} + (taken + 1) * {c(period_s)}",
-        f"        self.next_due_s = next_s - {c(tolerance_s)}",
-    ]
-    lines += [
-        "    row = self.block_row",
-        f"    if row >= {_BLOCK}:",
-        "        self.refill()",
-        "        row = 0",
-        "    self.block_row = row + 1",
-        "    saturated = self.saturated_ahead[row]",
-        "    if saturated:",
-        '        self.count("saturated", saturated)',
-        "    offset = self.offset",
-    ]
-    for n, ch in enumerate(channels):
-        i = ch.index
-        names += [f"plant{n}", f"noise{n}"]
-        objects += [ch.plant, ch.noise]
-        # Terms that add a zero are left out (no tool weight, a massless tool, no bias: the paper's
-        # simulation): ``x + 0.0`` and ``x - 0.0 * a`` differ from ``x`` at most in the sign of a zero
-        # (a finite ``a``: the plant's acceleration is, its effort being finite and bounded), and the
-        # sign of a zero changes no comparison and no quantized output (``floor(+-0.0 / r + 0.5)``
-        # is 0 either way), so the samples stay bit-identical; the filter state may hold -0.0 for 0.0.
-        truth = f"external[{i}]"
-        if ch.weight_n != 0.0:
-            truth += f" + {c(ch.weight_n)}"
-        if ch.mass_kg != 0.0:
-            truth += f" - {c(ch.mass_kg)} * plant{n}.acceleration_m_s2"
-        lines += [
-            f"    # {WRENCH_AXES[i]}: true force through the sensor: external + tool weight - tool inertia",
-            f"    value = {truth}",
-        ]
-        for s, (b0, b1, b2, a1, a2, z) in enumerate(ch.stages):
-            state = f"z{n}_{s}"
-            names.append(state)
-            objects.append(z)
-            lines += [
-                "    # on-board filter, second-order section: transposed direct form II" if s == 0 else "    # next section",
-                f"    out = {c(b0)} * value + {state}[0]",
-                f"    {state}[0] = {c(b1)} * value - {c(a1)} * out + {state}[1]",
-                f"    {state}[1] = {c(b2)} * value - {c(a2)} * out",
-                "    value = out",
-            ]
-        lines += [
-            f"    raw = value + {c(ch.bias)} + noise{n}[row]" if ch.bias != 0.0 else f"    raw = value + noise{n}[row]",
-            f"    if raw > {c(ch.limit)} or raw < {c(-ch.limit)}:",
-            '        self.count("saturated")',
-            f"        raw = {c(ch.limit)} if raw > 0 else {c(-ch.limit)}",
-            f"    {WRENCH_AXES[i]} = _floor(raw / {c(ch.resolution)} + 0.5) * {c(ch.resolution)} - offset[{i}]",
-        ]
-    fields = []
-    for i, axis in enumerate(WRENCH_AXES):
-        if i in undriven_blocks:
-            names.append(f"{axis}_block")
-            objects.append(undriven_blocks[i])
-            fields.append(f"{axis}_block[row]")
-        else:
-            fields.append(axis)
-    lines.append(f"    self.latest = _new_wrench(Wrench, (t_s, {', '.join(fields)}))")
-    source = "\n".join([f"def make({', '.join(names)}):", "  def physics_step(self, t_s, on_grid=True):",
-                        *("  " + line for line in lines), "  return physics_step"])
-    namespace: dict[str, Any] = {"_floor": _floor, "_new_wrench": _new_wrench, "Wrench": Wrench}
-    axes = "".join(WRENCH_AXES[ch.index] for ch in channels) or "none"
-    exec(compile(source, f"<force sensor physics_step, driven {axes}>", "exec"), namespace)  # noqa: S102 - our own source
-    return namespace["make"](*objects)  # type: ignore[no-any-return]
+    def physics_step(self, t_s: float, on_grid: bool = True) -> None:
+        """Take a sample into ``latest`` if one is due at ``t_s``; with ``on_grid=False``, take one
+        now and leave the sample grid alone (configure and tare do that)."""
+        if on_grid and not self.every_physics_step:
+            if t_s < self.next_due_s:
+                return
+            taken = self.samples_taken = self.samples_taken + 1
+            next_s = self.next_sample_s = self.t0_s + (taken + 1) * self.period_s
+            self.next_due_s = next_s - self.tolerance_s
+        row = self.block_row
+        if row >= _BLOCK:
+            self.refill()
+            row = 0
+        self.block_row = row + 1
+        saturated = self.saturated_ahead[row]
+        if saturated:
+            self.count("saturated", saturated)
+        fields = [t_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        undriven, blocks = self.undriven, self.undriven_blocks
+        for k in range(len(undriven)):
+            fields[undriven[k] + 1] = blocks[k][row]
+        external, offset = self.external, self.offset
+        for ch in self.channels:
+            i = ch.index
+            # the true force through the sensor: external + tool weight - tool inertia
+            value = external[i] + ch.weight_n - ch.mass_kg * ch.plant.acceleration_m_s2
+            for section in ch.stages:  # the on-board filter
+                out = section.b0 * value + section.z0
+                section.z0 = section.b1 * value - section.a1 * out + section.z1
+                section.z1 = section.b2 * value - section.a2 * out
+                value = out
+            raw = value + ch.bias + ch.noise[row]
+            limit = ch.limit
+            if raw > limit or raw < -limit:
+                self.count("saturated")
+                raw = limit if raw > 0 else -limit
+            resolution = ch.resolution
+            fields[i + 1] = _floor(raw / resolution + 0.5) * resolution - offset[i]
+        self.latest = _new_wrench(Wrench, fields)
 
 
 class SimForceSensor(ForceSensor):
@@ -296,8 +194,8 @@ class SimForceSensor(ForceSensor):
         channels = [
             _DrivenChannel(i, body.plants[body.world_axis_index[i]], m * g[i], m, config.bias[i],  # type: ignore[index]
                            config.rated_range[i], config.resolution[i],
-                           [(b0, b1, b2, a1, a2, z) for (b0, b1, b2, _, a1, a2), z in zip(sections, self._steady_state(m * g[i]))],
-                           [])
+                           [_FilterSection(b0, b1, b2, a1, a2, z0, z1)
+                            for (b0, b1, b2, _, a1, a2), (z0, z1) in zip(sections, self._steady_state(m * g[i]))])
             for i in self._driven
         ]
         # Sampling at the physics rate from the world's start, sample k is due at physics step k
@@ -310,8 +208,6 @@ class SimForceSensor(ForceSensor):
         # Injected faults (drivers.faults, sensor kinds) act on the readings, after the signal chain.
         self._injected_faults = [f for f in resources.get("faults", {}).get(name, ()) if f.scope == "sensor"]
         self._frozen: Wrench | None = None
-        if self._injected_faults:
-            self._read_wrench = self._read_faulty  # type: ignore[method-assign]
 
     # -- signal chain -------------------------------------------------------------------------
     def _steady_state(self, value: float) -> list[list[float]]:
@@ -354,7 +250,7 @@ class SimForceSensor(ForceSensor):
         return self._chain.latest
 
     def _read_wrench(self) -> Wrench:
-        return self._chain.latest
+        return self._read_faulty() if self._injected_faults else self._chain.latest
 
     def _read_faulty(self) -> Wrench:
         """``_read_wrench`` with the injected faults that are active now applied (in the order listed)."""
@@ -387,16 +283,16 @@ class SimForceSensor(ForceSensor):
         chain.offset = [0.0] * 6
         chain.block_row = _BLOCK  # precomputed outputs embed the old offset: draw afresh
         total = [0.0] * 6
-        states = [stage[5] for ch in chain.channels for stage in ch.stages]
-        saved = [z[:] for z in states]
+        sections = [section for ch in chain.channels for section in ch.stages]
+        saved = [(section.z0, section.z1) for section in sections]
         latest = chain.latest  # tare samples are not readings
         for _ in range(samples):
-            for z, state in zip(states, saved):
-                z[:] = state  # every tare sample sees the same filter state
+            for section, (z0, z1) in zip(sections, saved):
+                section.z0, section.z1 = z0, z1  # every tare sample sees the same filter state
             chain.physics_step(0.0, on_grid=False)
             total = [a + b for a, b in zip(total, chain.latest[1:])]
-        for z, state in zip(states, saved):
-            z[:] = state
+        for section, (z0, z1) in zip(sections, saved):
+            section.z0, section.z1 = z0, z1
         chain.latest = latest
         chain.offset = [v / samples for v in total]
         chain.block_row = _BLOCK

@@ -10,18 +10,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
-
 from drivers import MotionTracker, TrackedPosition
+from sim_backends.config import HeartTrackerConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.world import world_from
 
 _floor = math.floor
 _new_tuple = tuple.__new__
-
-
-class HeartTrackerConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    resolution_m: float = Field(1e-6, gt=0.0)
 
 
 class SimHeartTracker(MotionTracker):

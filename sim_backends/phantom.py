@@ -18,22 +18,13 @@ the default 1e-3 units bounds the commanded acceleration near 60 m/s^2 (about 6 
 
 from __future__ import annotations
 
-from pydantic import Field
-
-from sim_backends.robot import SimRobot, SimRobotConfig
-
-# Eq. (5): numerator and denominator of x/u in descending powers of s.
-EQ5_NUMERATOR = (1.0, 5.716, 9.201e4)
-EQ5_DENOMINATOR = (3.329e-6, 0.001226, 1.536, 0.0, 0.0)
-WORKSPACE_M = (0.381, 0.267, 0.191)
-
-
-class PhantomConfig(SimRobotConfig):
-    axes: list[str] = Field(default_factory=lambda: ["x", "y", "z"])
-    numerator: tuple[float, ...] = EQ5_NUMERATOR
-    denominator: tuple[float, ...] = EQ5_DENOMINATOR
-    effort_limit: float = Field(1e-3, gt=0.0, description="per axis, in the model's effort unit")
-    workspace_m: tuple[float, float, float] = WORKSPACE_M
+from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
+    EQ5_DENOMINATOR,
+    EQ5_NUMERATOR,
+    WORKSPACE_M,
+    PhantomConfig,
+)
+from sim_backends.robot import SimRobot
 
 
 class SimPhantom(SimRobot):

@@ -25,23 +25,13 @@ is stable at 1 kHz with these values (``teleop validate`` checks the pole radius
 
 from __future__ import annotations
 
-from pydantic import Field
-
-from sim_backends.robot import SimRobot, SimRobotConfig
-
-
-class QuanserConfig(SimRobotConfig):
-    axes: list[str] = Field(default_factory=lambda: ["x", "y"])
-    equivalent_mass_kg: float = Field(0.3, gt=0.0)
-    viscous_friction_ns_per_m: float = Field(5.0, ge=0.0)
-    current_loop_time_constant_s: float = Field(0.5e-3, gt=0.0)
-    force_limit_n: float = Field(20.0, gt=0.0)
-    workspace_m: tuple[float, float] = (0.2, 0.2)
+from sim_backends.config import QuanserConfig  # noqa: F401 - re-exported: the backend's own configuration
+from sim_backends.robot import SimRobot
 
 
 class SimQuanserPlanar(SimRobot):
     Config = QuanserConfig
-    ALL_AXES = ("x", "y")
+    ALL_AXES: tuple[str, ...] = ("x", "y")
     effort_unit = "N"
 
     @classmethod

@@ -6,9 +6,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
-
 from drivers import CommandError, DeviceState, Robot, RobotCommand, RobotState
+from sim_backends.config import SimRobotConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.plant import LinearAxis
 from sim_backends.world import world_from
 
@@ -16,20 +15,6 @@ _isfinite = math.isfinite
 # RobotState from a 3-tuple without the NamedTuple's Python-level __new__: read_state runs twice a cycle
 _new_tuple = tuple.__new__
 _ACTIVE = DeviceState.ACTIVE
-
-
-class SimRobotConfig(BaseModel):
-    """Keys every simulated robot accepts. Subclasses add their model parameters."""
-
-    model_config = ConfigDict(extra="forbid")
-    axes: list[str] = Field(description="Cartesian axes this robot simulates, a subset of its own")
-    workspace_m: tuple[float, ...] = Field(description="workspace extent along each of the robot's own axes, centred on the start")
-
-    @model_validator(mode="after")
-    def _axes_unique(self) -> SimRobotConfig:
-        if len(set(self.axes)) != len(self.axes):
-            raise ValueError(f"axes must not repeat, got {self.axes}")
-        return self
 
 
 class SimRobot(Robot):
@@ -67,7 +52,11 @@ class SimRobot(Robot):
         raise NotImplementedError
 
     def _make_plant(self, axis: str, dt_s: float) -> LinearAxis:
-        return LinearAxis(*self.nominal_transfer_function(self.config, axis), dt_s)  # type: ignore[misc]
+        model = self.nominal_transfer_function(self.config, axis)
+        if model is None:
+            raise NotImplementedError(f"{type(self).__name__} has no transfer function to simulate")
+        num, den = model
+        return LinearAxis(num, den, dt_s)
 
     def _on_deactivate(self) -> None:
         self._body.efforts[:] = [0.0] * len(self._plants)

@@ -27,31 +27,7 @@ The layer is integrated with semi-implicit (symplectic) Euler at the physics rat
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-
-
-class TissueConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    touched_by: str = Field(description="the robot whose tool touches the tissue")
-    stiffness_n_per_m: float = Field(200.0, gt=0.0, description="k_e (Table 3: 200)")
-    damping_ns_per_m: float = Field(4.5, ge=0.0, description="c_e (Table 3: 4.5)")
-    mass_kg: float = Field(0.25, gt=0.0, description="m_e (Table 3: 0.25)")
-    contact_stiffness_n_per_m: float = Field(2000.0, gt=0.0, description="k_c, tool-tissue penalty stiffness")
-    contact_damping_ns_per_m: float = Field(4.0, ge=0.0, description="c_c, tool-tissue contact damping")
-
-    def force_per_displacement(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """``f_c / x`` (s) while touching, the heart still: the contact ``k_c + c_c s`` in series with
-        the layer ``m_e s^2 + c_e s + k_e``, as (numerator, denominator) in descending powers of s."""
-        contact = np.array([self.contact_damping_ns_per_m, self.contact_stiffness_n_per_m])
-        layer = np.array([self.mass_kg, self.damping_ns_per_m, self.stiffness_n_per_m])
-        return tuple(np.polymul(contact, layer)), tuple(np.polyadd(contact, layer))
-
-    def stability_number(self, dt_s: float) -> float:
-        """sqrt((k_e + k_c) / m_e) * dt; the semi-implicit Euler integration needs it below 2."""
-        return math.sqrt((self.stiffness_n_per_m + self.contact_stiffness_n_per_m) / self.mass_kg) * dt_s
+from sim_backends.config import TissueConfig  # noqa: F401 - re-exported: the backend's own configuration
 
 
 class Tissue:

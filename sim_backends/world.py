@@ -18,45 +18,16 @@ force applied there explode). Simulated devices find the world through ``resourc
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from collections.abc import Callable
 from typing import Any, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
-
 from drivers import MissingResourceError, Simulator
-from sim_backends.heart import HeartConfig, HeartMotion
-from sim_backends.operator import Operator, OperatorConfig, RegulatedForce, TaskOperator
+from sim_backends.config import NoiseConfig, RegulatedForce, WorldConfig  # noqa: F401 - re-exported: the backend's own configuration
+from sim_backends.heart import HeartMotion
+from sim_backends.operator import Operator, TaskOperator
 from sim_backends.plant import LinearAxis
-from sim_backends.tissue import Tissue, TissueConfig
+from sim_backends.tissue import Tissue
 
 WORLD_AXES = ("x", "y", "z")
-
-
-class NoiseConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    variance_n2: float = Field(0.005, ge=0.0, description="force-signal noise variance (paper: 0.005 N^2)")
-    torque_variance_nm2: float = Field(1e-6, ge=0.0, description="torque-signal noise variance")
-
-
-class WorldConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    physics_rate_hz: float = Field(10000.0, gt=0.0)
-    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    heart: HeartConfig = Field(default_factory=HeartConfig)
-    tissue: TissueConfig | None = None
-    operator: OperatorConfig | None = None
-    noise: NoiseConfig = Field(default_factory=NoiseConfig)
-
-    @model_validator(mode="after")
-    def _tissue_integration_stable(self) -> WorldConfig:
-        if self.tissue is not None:
-            number = self.tissue.stability_number(1.0 / self.physics_rate_hz)
-            if number >= 2.0:
-                raise ValueError(
-                    f"physics_rate_hz {self.physics_rate_hz} is too low for the tissue: sqrt((k_e + k_c) / m_e) * dt = "
-                    f"{number:.3f} must be < 2 for its semi-implicit Euler integration"
-                )
-        return self
 
 
 class PhysicsStepListener(Protocol):
@@ -94,7 +65,7 @@ class SimWorld(Simulator):
 
     Config = WorldConfig
     #: ground-truth signals the world offers for the telemetry record (``truth_values``)
-    truth_names = ("heart_position_m", "tissue_force_n", "tissue_deformation_m", "hand_force_n")
+    truth_names: tuple[str, ...] = ("heart_position_m", "tissue_force_n", "tissue_deformation_m", "hand_force_n")
 
     def __init__(self, name: str, config: WorldConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)
@@ -113,10 +84,9 @@ class SimWorld(Simulator):
         self.truth_names = self.truth_names + self._task_truth_names()
         self.bodies: dict[str, Body] = {}
         # every axis as (its step, the list holding its latched effort, the index in that list)
-        self._plant_efforts: list[tuple[Callable[[float], None], list[float], int]] = []
+        self._plant_efforts: list[tuple[LinearAxis, list[float], int]] = []
         self._substeps_for: tuple[float, int] = (0.0, 0)
         self._listeners: list[PhysicsStepListener] = []
-        self._listener_steps: list[Callable[[float], None]] = []  # their bound physics_step, resolved once
         #: the simulated time (s), what ``time_s`` returns, as a plain attribute for the simulated
         #: devices, which read it every cycle
         self.now_s = 0.0
@@ -143,7 +113,7 @@ class SimWorld(Simulator):
         index = tuple(axis_names.index(a) if a in axis_names else None for a in WORLD_AXES)
         body = Body(name, axis_names, plants, [0.0] * len(plants), world_axis_index=index)  # type: ignore[arg-type]
         self.bodies[name] = body
-        self._plant_efforts += [(plant.step, body.efforts, i) for i, plant in enumerate(plants)]
+        self._plant_efforts += [(plant, body.efforts, i) for i, plant in enumerate(plants)]
         return body
 
     def body(self, name: str, *, needed_by: str) -> Body:
@@ -157,7 +127,6 @@ class SimWorld(Simulator):
 
     def add_physics_listener(self, listener: PhysicsStepListener) -> None:
         self._listeners.append(listener)
-        self._listener_steps.append(listener.physics_step)
 
     # -- Simulator ---------------------------------------------------------------------------
     @property
@@ -224,12 +193,12 @@ class SimWorld(Simulator):
         heart = self.heart
         tissue, tissue_plant = self.tissue, self._tissue_plant
         operator, operator_plant = self.operator, self._operator_plant
-        task_step = self.task_operator.step if self.task_operator is not None else None
+        task = self.task_operator
         for _ in range(n):
             steps = self._steps = self._steps + 1
             t = steps * h
-            for step, efforts, i in self._plant_efforts:
-                step(efforts[i])
+            for plant, efforts, i in self._plant_efforts:
+                plant.step(efforts[i])
             # _update_interactions(t, h), written out (h > 0 here): it runs every physics step, and
             # the call costs about as much as the body. Keep the two in step.
             x_e, v_e = heart.position_velocity(t)
@@ -242,10 +211,10 @@ class SimWorld(Simulator):
                 self._operator_force_vector[self.operator_axis] = operator.step(  # type: ignore[union-attr]
                     t, operator_plant.position_m, operator_plant.velocity_m_s, operator_plant.acceleration_m_s2
                 )
-            elif task_step is not None:
-                task_step(t)
-            for physics_step in self._listener_steps:
-                physics_step(t)
+            elif task is not None:
+                task.step(t)
+            for listener in self._listeners:
+                listener.physics_step(t)
             self.now_s = t
 
     def _update_interactions(self, t: float, h: float) -> None:

@@ -131,10 +131,12 @@ class Supervisor:
         self._effort_cycles = max(1, math.ceil(config.max_effort_saturated_s / period_s))
         # CAN devices: their link's counters and heartbeat times are watched too
         self._devices = dict(devices or {})
-        self._can_devices = [(name, d) for name, d in self._devices.items() if getattr(d, "link", None) is not None]
-        self._bad_frames_seen = {name: 0 for name, _ in self._can_devices}
-        self._lost_frames_seen = {name: 0 for name, _ in self._can_devices}
-        self._tx_errors_seen = {name: 0 for name, _ in self._can_devices}
+        # (name, device, its node link): the devices behind a CAN bus (drivers.can.proxies)
+        self._can_devices: list[tuple[str, Device, Any]] = [
+            (name, d, link) for name, d in self._devices.items() if (link := getattr(d, "link", None)) is not None]
+        self._bad_frames_seen = {name: 0 for name, _, _ in self._can_devices}
+        self._lost_frames_seen = {name: 0 for name, _, _ in self._can_devices}
+        self._tx_errors_seen = {name: 0 for name, _, _ in self._can_devices}
         self._device_faults_seen = {name: d.fault_count for name, d in self._devices.items()}
         self._lost_frame_times: deque[float] = deque()
         self._can_master = can_master
@@ -282,7 +284,7 @@ class Supervisor:
 
     def _check_can(self, t_s: float, now: float, cycle: int) -> None:
         cfg = self.config
-        for name, device in self._can_devices:
+        for name, device, link in self._can_devices:
             counters = device.counters
             bad = counters.get("rx_corrupted", 0) + counters.get("rx_rejected", 0)
             if bad != self._bad_frames_seen[name]:
@@ -304,7 +306,6 @@ class Supervisor:
                 self._fault("bus_error", name, f"the interface refused {tx_errors - self._tx_errors_seen[name]} frame(s)",
                             t_s, cycle)
                 self._tx_errors_seen[name] = tx_errors
-            link = device.link
             heard_s = link.heartbeat_rx_s if link.heartbeat_rx_s is not None else link.activated_s
             if heard_s is not None and now - heard_s > cfg.node_silent_s:
                 self._fault("node_silent", name, f"no heartbeat from node {link.node_id} since {heard_s:.4f} s", t_s, cycle)

@@ -34,11 +34,9 @@ from drivers.can.proxies import CanRobotConfig
 from drivers.faults import FaultSpec
 from teleop.config import LoadedConfig
 from teleop.controller import Controller
+from teleop.loop import ControlLoop
 from teleop.safety import SafetyFault, Supervisor
 from teleop.telemetry import TelemetryWriter
-
-
-_SPIN_S = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
 
 
 @dataclass
@@ -67,6 +65,7 @@ class Service:
         self.supervisor: Supervisor | None = None
         self.devices: dict[str, Device] = {}
         self._stop_reason: str | None = None
+        self._loop: ControlLoop | None = None  # while run() runs
 
     # -- composition --------------------------------------------------------------------------
     def build(self) -> None:
@@ -230,28 +229,16 @@ class Service:
         run = self.run_config
         period = run.controller.period_s
         cycles = int(round(run.duration_s * run.controller.rate_hz))
-        decimation = run.telemetry.decimation
         writer = TelemetryWriter(telemetry_path, self.telemetry_columns(), run.telemetry.block_rows) if (
             telemetry_path is not None and run.telemetry.enabled) else None
-        wall_clock = run.clock == "wall"
+        world = self.world
+        loop = self._loop = ControlLoop(
+            self.master, self.slave, self.master_sensor, self.slave_sensor, self.heart_tracker, self.controller,
+            self.supervisor, world, self.can_master.sync if self.can_master is not None else None, self.firmware,
+            writer.append if writer is not None else None, getattr(world, "truth_values", None),
+            run.telemetry.decimation)
+        loop.stop_reason = self._stop_reason
         previous = self._install_signal_handlers()
-        # Everything the loop calls, resolved once: bound methods in locals cost the least to call.
-        read_master, read_slave = self.master.read_state, self.slave.read_state
-        read_master_wrench, read_slave_wrench = self.master_sensor.read_wrench, self.slave_sensor.read_wrench
-        tracker = self.heart_tracker
-        read_heart = tracker.read_position if tracker is not None else None
-        write_master, write_slave = self.master.write_command, self.slave.write_command
-        controller = self.controller
-        update = controller.update
-        step_world = self.world.step if self.world is not None else None
-        sync = self.can_master.sync if self.can_master is not None else None
-        supervisor = self.supervisor
-        supervisor_check = supervisor.check if supervisor is not None else None
-        supervisor_after_update = supervisor.after_update if supervisor is not None else None
-        pump = self.firmware.poll if self.firmware is not None else None  # in-process nodes answer here
-        truth = getattr(self.world, "truth_values", None)
-        record = writer.append if writer is not None else None
-        progress_every = max(1, cycles // 200)
         result = RunResult(0, 0.0, 0.0, telemetry_path=telemetry_path)
         # The loop makes no reference cycles (everything it allocates is freed by reference
         # counting), so the cyclic collector's passes over the heap would be pure overhead and
@@ -259,82 +246,24 @@ class Service:
         gc_was_enabled = gc.isenabled()
         gc.disable()
         start = time.perf_counter()
-        deadline = start
-        k = 0
         try:
-            for k in range(cycles):
-                if self._stop_reason is not None:
-                    break
-                if wall_clock:
-                    now = time.perf_counter()
-                    if now < deadline:
-                        # sleep overshoots by ~0.1 ms here (more under load): sleep short, spin the rest
-                        time.sleep(max(0.0, deadline - now - _SPIN_S))
-                        while time.perf_counter() < deadline:
-                            pass
-                    now = time.perf_counter()
-                    late = now - deadline
-                    result.lateness_s.append(late)
-                    if late > period:
-                        # An overrun (this cycle started more than a period late): count it and
-                        # keep the period from now, as ros2_control's loop does, rather than
-                        # running the lost cycles back to back on stale timing.
-                        result.late_cycles += 1
-                        deadline = now
-                    deadline += period
-                t = k * period
-                if sync is not None:
-                    sync()
-                    if pump is not None:
-                        pump()
-                if supervisor is None:
-                    command_m, command_s = update(
-                        t, read_master(), read_slave(), read_master_wrench(), read_slave_wrench(),
-                        read_heart() if read_heart is not None else None,
-                    )
-                else:
-                    # the readings as locals, passed by position: no tuple to build and unpack twice a cycle
-                    master, slave = read_master(), read_slave()
-                    master_wrench, slave_wrench = read_master_wrench(), read_slave_wrench()
-                    heart = read_heart() if read_heart is not None else None
-                    if supervisor_check(t, k, master, slave, master_wrench, slave_wrench, heart):
-                        command_m, command_s = controller.track(t, master, slave, master_wrench, slave_wrench, heart,
-                                                                *supervisor.references(t), *supervisor.zero_effort())
-                    else:
-                        command_m, command_s = update(t, master, slave, master_wrench, slave_wrench, heart)
-                        supervisor_after_update(t, k)
-                write_master(command_m)
-                write_slave(command_s)
-                if pump is not None:
-                    pump()
-                if record is not None and (decimation == 1 or k % decimation == 0):
-                    row = controller.last_row
-                    row.insert(0, k)
-                    if truth is not None:
-                        row += truth()
-                    if supervisor is not None:
-                        row.append(supervisor.state_code)
-                    record(row)
-                if step_world is not None:
-                    step_world(period)
-                if progress is not None and k % progress_every == 0:
-                    progress(k, cycles)
-            else:
-                k = cycles
+            loop.run(cycles, period, run.clock == "wall", progress)
         except Exception as exc:
             result.stopped_by = f"{type(exc).__name__}: {exc}"
             raise
         finally:
             if gc_was_enabled:
                 gc.enable()
-            result.cycles = k  # cycles completed: a stop or an error leaves cycle k unrun
+            result.cycles = loop.cycles_done  # cycles completed: a stop or an error leaves cycle k unrun
             result.sim_time_s = result.cycles * period
             result.wall_s = time.perf_counter() - start
-            if self._stop_reason is not None:
-                result.stopped_by = self._stop_reason
-            if supervisor is not None:
-                result.safety_state = supervisor.state.name.lower()
-                result.faults = list(supervisor.faults)
+            result.lateness_s, result.late_cycles = loop.lateness_s, loop.late_cycles
+            if loop.stop_reason is not None:
+                result.stopped_by = loop.stop_reason
+            if self.supervisor is not None:
+                result.safety_state = self.supervisor.state.name.lower()
+                result.faults = list(self.supervisor.faults)
+            self._loop = None
             self._restore_signal_handlers(previous)
             if writer is not None:
                 writer.close()
@@ -345,7 +274,7 @@ class Service:
     def _install_signal_handlers(self) -> dict[int, Any]:
         if threading.current_thread() is not threading.main_thread():
             return {}
-        previous = {}
+        previous: dict[int, Any] = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, self._on_signal)
         return previous
@@ -355,7 +284,7 @@ class Service:
             signal.signal(sig, handler)
 
     def _on_signal(self, signum: int, frame: object) -> None:
-        self._stop_reason = signal.Signals(signum).name
+        self.stop(signal.Signals(signum).name)
 
     def reset_faults(self) -> None:
         """The operator's reset of a latched safety fault: teleoperation resumes from where the robots are."""
@@ -363,8 +292,10 @@ class Service:
             self.supervisor.reset()
 
     def stop(self, reason: str = "requested") -> None:
+        """End the run after the current cycle (or, called before ``run``, before its first)."""
         self._stop_reason = reason
-
+        if self._loop is not None:
+            self._loop.stop_reason = reason
 
 
 def _open_port(name: str, bus: BusConfig) -> CanPort:

@@ -1,0 +1,125 @@
+"""The control loop: every cycle, read -> update -> write [-> the world's step].
+
+``ControlLoop.run`` is the part of ``Service.run`` that runs every cycle, on devices the service
+has built and started; the service owns everything else (telemetry file, signals, the result).
+It is compiled with the devices' and the controller's per-cycle code (README, Speed), so it names
+its parts by their interfaces (``Robot``, ``ForceSensor``, ...) and calls them directly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from drivers import Firmware, ForceSensor, MotionTracker, Robot, Simulator
+from teleop.controller import Controller
+from teleop.safety import Supervisor
+
+_SPIN_S = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
+
+
+class ControlLoop:
+    """One run's loop over devices that are ACTIVE.
+
+    ``sync``: the CAN master's SYNC, sent at the start of every cycle (None without a CAN bus).
+    ``firmware``: in-process simulated nodes, polled after the SYNC and after the commands.
+    ``record``: takes each recorded cycle's row (``Service.telemetry_columns`` order), every
+    ``decimation`` cycles. ``truth``: the world's ground-truth values, appended to each row.
+    """
+
+    def __init__(self, master: Robot, slave: Robot, master_sensor: ForceSensor, slave_sensor: ForceSensor,
+                 heart_tracker: MotionTracker | None, controller: Controller, supervisor: Supervisor | None,
+                 world: Simulator | None, sync: Callable[[], None] | None, firmware: Firmware | None,
+                 record: Callable[[list[float]], None] | None, truth: Callable[[], tuple[float, ...]] | None,
+                 decimation: int) -> None:
+        self.master, self.slave = master, slave
+        self.master_sensor, self.slave_sensor = master_sensor, slave_sensor
+        self.heart_tracker = heart_tracker
+        self.controller = controller
+        self.supervisor = supervisor
+        self.world = world
+        self.sync = sync
+        self.firmware = firmware
+        self.record = record
+        self.truth = truth
+        self.decimation = decimation
+        #: set (by a signal handler, say) to end the loop after the current cycle
+        self.stop_reason: str | None = None
+        #: cycles completed so far: an error in cycle k leaves k
+        self.cycles_done = 0
+        #: wall clock only: how late each cycle started (s), and the cycles that started more than a period late
+        self.lateness_s: list[float] = []
+        self.late_cycles = 0
+
+    def run(self, cycles: int, period_s: float, wall_clock: bool,
+            progress: Callable[[int, int], None] | None = None) -> None:
+        master, slave = self.master, self.slave
+        master_sensor, slave_sensor = self.master_sensor, self.slave_sensor
+        tracker = self.heart_tracker
+        controller = self.controller
+        supervisor = self.supervisor
+        world, sync, firmware = self.world, self.sync, self.firmware
+        record, truth, decimation = self.record, self.truth, self.decimation
+        progress_every = max(1, cycles // 200)
+        deadline = time.perf_counter()
+        for k in range(cycles):
+            if self.stop_reason is not None:
+                return
+            if wall_clock:
+                deadline = self._wait_until(deadline, period_s)
+            t = k * period_s
+            if sync is not None:
+                sync()
+                if firmware is not None:
+                    firmware.poll()
+            master_state, slave_state = master.read_state(), slave.read_state()
+            master_wrench, slave_wrench = master_sensor.read_wrench(), slave_sensor.read_wrench()
+            heart = tracker.read_position() if tracker is not None else None
+            if supervisor is not None and supervisor.check(t, k, master_state, slave_state, master_wrench,
+                                                           slave_wrench, heart):
+                master_references, slave_references = supervisor.references(t)
+                zero_master, zero_slave = supervisor.zero_effort()
+                command_m, command_s = controller.track(t, master_state, slave_state, master_wrench, slave_wrench,
+                                                        heart, master_references, slave_references,
+                                                        zero_master, zero_slave)
+            else:
+                command_m, command_s = controller.update(t, master_state, slave_state, master_wrench, slave_wrench,
+                                                         heart)
+                if supervisor is not None:
+                    supervisor.after_update(t, k)
+            master.write_command(command_m)
+            slave.write_command(command_s)
+            if firmware is not None:
+                firmware.poll()
+            if record is not None and (decimation == 1 or k % decimation == 0):
+                row = controller.last_row
+                row.insert(0, k)
+                if truth is not None:
+                    row += truth()
+                if supervisor is not None:
+                    row.append(supervisor.state_code)
+                record(row)
+            if world is not None:
+                world.step(period_s)
+            self.cycles_done = k + 1
+            if progress is not None and k % progress_every == 0:
+                progress(k, cycles)
+
+    def _wait_until(self, deadline: float, period_s: float) -> float:
+        """Wait for ``deadline``, record how late this cycle starts, return the next deadline."""
+        now = time.perf_counter()
+        if now < deadline:
+            # sleep overshoots by ~0.1 ms here (more under load): sleep short, spin the rest
+            time.sleep(max(0.0, deadline - now - _SPIN_S))
+            while time.perf_counter() < deadline:
+                pass
+        now = time.perf_counter()
+        late = now - deadline
+        self.lateness_s.append(late)
+        if late > period_s:
+            # An overrun (this cycle started more than a period late): count it and keep the period
+            # from now, as ros2_control's loop does, rather than running the lost cycles back to back
+            # on stale timing.
+            self.late_cycles += 1
+            deadline = now
+        return deadline + period_s
