@@ -15,11 +15,12 @@ move to the next state, or to ERROR if the hook raised. A call in the wrong stat
 from __future__ import annotations
 
 import enum
-from abc import ABC
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import Any, ClassVar
+
+from mypy_extensions import mypyc_attr
 
 from drivers.errors import DeviceStateError
 
@@ -55,8 +56,12 @@ class Health:
         return self.state is not DeviceState.ERROR and not self.faults
 
 
-class Device(ABC):
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
+class Device:
     """Base of every device. ``name`` is the name the configuration gives it."""
+
+    #: the methods a subclass must implement (each interface lists its own; drivers.interfaces)
+    abstract_methods: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, name: str) -> None:
         self.name = name

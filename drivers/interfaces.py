@@ -7,6 +7,9 @@ the ACTIVE state. Backends implement the ``_read_*`` / ``_write_*`` methods.
 from __future__ import annotations
 
 from abc import abstractmethod
+from typing import ClassVar
+
+from mypy_extensions import mypyc_attr
 
 from drivers.device import Device, DeviceState
 from drivers.types import RobotCommand, RobotState, TrackedPosition, Wrench
@@ -14,8 +17,19 @@ from drivers.types import RobotCommand, RobotState, TrackedPosition, Wrench
 _ACTIVE = DeviceState.ACTIVE
 
 
+def _unimplemented(device: Device, method: str) -> NotImplementedError:
+    # Device is not an ABC (compiled classes and ABCMeta's subclass caches do not mix; README,
+    # Speed): a backend that leaves out an abstract method is refused by the registry, and, built
+    # by hand, fails here, by name, the first time the method is called.
+    return NotImplementedError(f"{type(device).__name__} does not implement {method}")
+
+
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
 class ForceSensor(Device):
     """A 6-axis force/torque sensor."""
+
+    #: what a backend must implement (the @abstractmethod below; checked by drivers.registry)
+    abstract_methods: ClassVar[tuple[str, ...]] = ("_read_wrench", "_tare")
 
     #: rated (calibrated) range per axis, fx..tz, in N and N·m; readings saturate there.
     rated_range: tuple[float, float, float, float, float, float]
@@ -40,14 +54,20 @@ class ForceSensor(Device):
         return self._tare(samples)
 
     @abstractmethod
-    def _read_wrench(self) -> Wrench: ...
+    def _read_wrench(self) -> Wrench:
+        raise _unimplemented(self, "ForceSensor._read_wrench")
 
     @abstractmethod
-    def _tare(self, samples: int) -> Wrench: ...
+    def _tare(self, samples: int) -> Wrench:
+        raise _unimplemented(self, "ForceSensor._tare")
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
 class Robot(Device):
     """A robot commanded by actuator effort on Cartesian axes, reporting positions and velocities."""
+
+    #: what a backend must implement (the @abstractmethod below; checked by drivers.registry)
+    abstract_methods: ClassVar[tuple[str, ...]] = ("_read_state", "_write_command")
 
     #: names of the axes, in the order of every tuple in RobotState and RobotCommand.
     axis_names: tuple[str, ...]
@@ -82,14 +102,20 @@ class Robot(Device):
         self._write_command(command)
 
     @abstractmethod
-    def _read_state(self) -> RobotState: ...
+    def _read_state(self) -> RobotState:
+        raise _unimplemented(self, "Robot._read_state")
 
     @abstractmethod
-    def _write_command(self, command: RobotCommand) -> None: ...
+    def _write_command(self, command: RobotCommand) -> None:
+        raise _unimplemented(self, "Robot._write_command")
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
 class MotionTracker(Device):
     """Measures the position of a moving target: the heart simulator's cam, an optical tracker."""
+
+    #: what a backend must implement (the @abstractmethod below; checked by drivers.registry)
+    abstract_methods: ClassVar[tuple[str, ...]] = ("_read_position",)
 
     axis_names: tuple[str, ...]
 
@@ -99,9 +125,11 @@ class MotionTracker(Device):
         return self._read_position()
 
     @abstractmethod
-    def _read_position(self) -> TrackedPosition: ...
+    def _read_position(self) -> TrackedPosition:
+        raise _unimplemented(self, "MotionTracker._read_position")
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
 class Simulator(Device):
     """A simulated world that the loop advances in lockstep with the controller.
 
@@ -109,9 +137,13 @@ class Simulator(Device):
     service calls ``step(period_s)`` once per control cycle, after writing commands.
     """
 
+    #: what a backend must implement (the @abstractmethod below; checked by drivers.registry)
+    abstract_methods: ClassVar[tuple[str, ...]] = ("time_s", "_step")
+
     @property
     @abstractmethod
-    def time_s(self) -> float: ...
+    def time_s(self) -> float:
+        raise _unimplemented(self, "Simulator.time_s")
 
     def step(self, dt_s: float) -> None:
         if self._state is not _ACTIVE:
@@ -119,9 +151,11 @@ class Simulator(Device):
         self._step(dt_s)
 
     @abstractmethod
-    def _step(self, dt_s: float) -> None: ...
+    def _step(self, dt_s: float) -> None:
+        raise _unimplemented(self, "Simulator._step")
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # backends in other packages subclass it
 class Firmware(Device):
     """The nodes on the far side of CAN buses, run in this process (simulated firmware).
 
@@ -130,10 +164,14 @@ class Firmware(Device):
     commands (the nodes apply them), so that a lockstep run stays deterministic.
     """
 
+    #: what a backend must implement (the @abstractmethod below; checked by drivers.registry)
+    abstract_methods: ClassVar[tuple[str, ...]] = ("_poll",)
+
     def poll(self) -> None:
         if self._state is not _ACTIVE:
             self._require("poll", _ACTIVE)
         self._poll()
 
     @abstractmethod
-    def _poll(self) -> None: ...
+    def _poll(self) -> None:
+        raise _unimplemented(self, "Firmware._poll")

@@ -104,10 +104,21 @@ def interface_of(cls: type[Device]) -> type[Device]:
     raise TypeError(f"{cls.__qualname__} implements none of {[i.__name__ for i in INTERFACES]}")
 
 
+def unimplemented_methods(cls: type[Device]) -> list[str]:
+    """The abstract methods (and properties) of its interface that ``cls`` leaves out. Device is
+    not an ABC (drivers.interfaces), so this is checked here, when a backend is registered."""
+    interface = interface_of(cls)
+    return [name for name in interface.abstract_methods if getattr(cls, name) is getattr(interface, name)]
+
+
 def _check_backend_class(name: str, cls: Any) -> None:
     if not (isinstance(cls, type) and issubclass(cls, Device)):
         raise TypeError(f"backend {name!r}: {cls!r} is not a Device subclass")
-    interface_of(cls)
+    interface = interface_of(cls)
+    missing = unimplemented_methods(cls)
+    if missing:
+        raise TypeError(f"backend {name!r}: {cls.__qualname__} does not implement {', '.join(missing)} "
+                        f"(abstract in {interface.__name__})")
     config = getattr(cls, "Config", None)
     if not (isinstance(config, type) and issubclass(config, BaseModel)):
         raise TypeError(f"backend {name!r}: {cls.__qualname__} needs a pydantic model class attribute 'Config'")

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy import signal
@@ -157,7 +157,7 @@ class _SampleChain:
 
 
 class SimForceSensor(ForceSensor):
-    Config = ForceSensorConfig
+    Config: ClassVar[type[ForceSensorConfig]] = ForceSensorConfig
 
     def __init__(self, name: str, config: ForceSensorConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)
@@ -308,8 +308,8 @@ class SimForceSensor(ForceSensor):
 
 
 class SimJR3(SimForceSensor):
-    Config = JR3Config
+    Config: ClassVar[type[JR3Config]] = JR3Config
 
 
 class SimATIGamma(SimForceSensor):
-    Config = ATIGammaConfig
+    Config: ClassVar[type[ATIGammaConfig]] = ATIGammaConfig

@@ -35,7 +35,7 @@ class HeartMotion:
         self._terms = tuple(terms)
 
     def position_m(self, t_s: float) -> float:
-        return self._offset + sum(a * (1.0 - math.cos(w * t_s + p)) for a, w, p in self._terms)
+        return self._offset + sum((a * (1.0 - math.cos(w * t_s + p)) for a, w, p in self._terms), 0.0)
 
     def kinematics(self, t_s: float) -> tuple[float, float, float]:
         """(position m, velocity m/s, acceleration m/s^2) at ``t_s``."""

@@ -8,7 +8,7 @@ the heart axis, quantized at ``resolution_m`` as an encoder would.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 from drivers import MotionTracker, TrackedPosition
 from sim_backends.config import HeartTrackerConfig  # noqa: F401 - re-exported: the backend's own configuration
@@ -19,7 +19,7 @@ _new_tuple = tuple.__new__
 
 
 class SimHeartTracker(MotionTracker):
-    Config = HeartTrackerConfig
+    Config: ClassVar[type[HeartTrackerConfig]] = HeartTrackerConfig
 
     def __init__(self, name: str, config: HeartTrackerConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)

@@ -17,6 +17,7 @@ a force profile by feel (``RegulatedForce``), optionally drawing a line along a 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -28,8 +29,15 @@ from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own
     OperatorVariability,
     RegulatedForce,
 )
-from sim_backends.plant import LinearAxis
 from sim_backends.tissue import Tissue
+
+
+class Kinematics(Protocol):
+    """What the operator feels of a plant: its motion along one axis (a ``LinearAxis``)."""
+
+    position_m: float
+    velocity_m_s: float
+    acceleration_m_s2: float
 
 
 class ForcePlan:
@@ -146,14 +154,14 @@ class TaskOperator:
         self.line_done = False
         self.draw_hand_force_n = 0.0
         self._slave_draw_last_m = 0.0
-        self._handle: LinearAxis | None = None
-        self._handle_draw: LinearAxis | None = None
-        self._slave_draw: LinearAxis | None = None
+        self._handle: Kinematics | None = None
+        self._handle_draw: Kinematics | None = None
+        self._slave_draw: Kinematics | None = None
         self._tissue: Tissue | None = None
         self._forces: list[float] = []
         self._axis = self._draw_axis = 0
 
-    def attach(self, handle: LinearAxis, handle_draw: LinearAxis | None, slave_draw: LinearAxis | None,
+    def attach(self, handle: Kinematics, handle_draw: Kinematics | None, slave_draw: Kinematics | None,
                tissue: Tissue | None, forces: list[float],
                axis: int, draw_axis: int) -> None:
         """The world's parts she acts on and sees: the handle's plants along her pressing and drawing

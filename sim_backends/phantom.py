@@ -18,6 +18,8 @@ the default 1e-3 units bounds the commanded acceleration near 60 m/s^2 (about 6 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
     EQ5_DENOMINATOR,
     EQ5_NUMERATOR,
@@ -28,7 +30,7 @@ from sim_backends.robot import SimRobot
 
 
 class SimPhantom(SimRobot):
-    Config = PhantomConfig
+    Config: ClassVar[type[PhantomConfig]] = PhantomConfig
     effort_unit = "model unit of eq. (5)"
 
     @classmethod

@@ -25,12 +25,14 @@ is stable at 1 kHz with these values (``teleop validate`` checks the pole radius
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from sim_backends.config import QuanserConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.robot import SimRobot
 
 
 class SimQuanserPlanar(SimRobot):
-    Config = QuanserConfig
+    Config: ClassVar[type[QuanserConfig]] = QuanserConfig
     ALL_AXES: tuple[str, ...] = ("x", "y")
     effort_unit = "N"
 

@@ -18,7 +18,7 @@ force applied there explode). Simulated devices find the world through ``resourc
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 from drivers import MissingResourceError, Simulator
 from sim_backends.config import NoiseConfig, RegulatedForce, WorldConfig  # noqa: F401 - re-exported: the backend's own configuration
@@ -63,7 +63,7 @@ class Body:
 class SimWorld(Simulator):
     """Backend ``sim.world``."""
 
-    Config = WorldConfig
+    Config: ClassVar[type[WorldConfig]] = WorldConfig
     #: ground-truth signals the world offers for the telemetry record (``truth_values``)
     truth_names: tuple[str, ...] = ("heart_position_m", "tissue_force_n", "tissue_deformation_m", "hand_force_n")
 

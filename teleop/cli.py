@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from teleop.native import stale_extensions, stale_message
+
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_INVALID_CONFIG = 2
@@ -26,6 +28,10 @@ EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    stale = stale_extensions()
+    if stale:
+        print(f"teleop: {stale_message(stale)}", file=sys.stderr)
+        return EXIT_RUNTIME
     return int(args.handler(args))
 
 

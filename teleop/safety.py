@@ -56,7 +56,7 @@ from typing import Any
 
 from drivers import Device, ForceSensor, MotionTracker, Robot, RobotState, TrackedPosition, Wrench
 from teleop.config import SafetyConfig
-from teleop.controller import WRENCH_FIELD
+from teleop.controller import WRENCH_FIELD, Controller
 
 _isfinite = math.isfinite
 
@@ -100,7 +100,7 @@ def minimum_jerk(progress: float) -> float:
 class Supervisor:
     """Watches one master/slave pair and its controller (``teleop.controller.Controller``)."""
 
-    def __init__(self, config: SafetyConfig, controller: Any, period_s: float, master: Robot, slave: Robot,
+    def __init__(self, config: SafetyConfig, controller: Controller, period_s: float, master: Robot, slave: Robot,
                  master_sensor: ForceSensor, slave_sensor: ForceSensor, heart_tracker: MotionTracker | None = None,
                  devices: Mapping[str, Device] | None = None, can_master: Any = None,
                  clock: Callable[[], float] | None = None) -> None:
@@ -196,10 +196,11 @@ class Supervisor:
         self._next_full_check = cycle + self._full_check_every
         stamp_m, positions_m, velocities_m = master
         stamp_s, positions_s, velocities_s = slave
-        total = sum(positions_m) + sum(velocities_m) + sum(positions_s) + sum(velocities_s) + sum(master_wrench) + sum(slave_wrench)
+        total = (sum(positions_m, 0.0) + sum(velocities_m, 0.0) + sum(positions_s, 0.0) + sum(velocities_s, 0.0)
+                 + sum(master_wrench, 0.0) + sum(slave_wrench, 0.0))
         oldest = min(stamp_m, stamp_s, master_wrench[0], slave_wrench[0])
         if heart is not None:
-            total += sum(heart[1])
+            total += sum(heart[1], 0.0)
             oldest = min(oldest, heart[0])
         now = self.clock()
         if not _isfinite(total) or now - oldest > self._staleness_limit_s:

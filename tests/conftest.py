@@ -8,6 +8,14 @@ from typing import Any, Callable
 import pytest
 
 from drivers import Device, create_device
+from teleop.native import stale_extensions, stale_message
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # the tests must run the code as written, not a compiled build of an older version of it
+    stale = stale_extensions()
+    if stale:
+        pytest.exit(stale_message(stale), returncode=1)
 
 
 @pytest.fixture

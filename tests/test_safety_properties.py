@@ -21,8 +21,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import RobotState, Wrench
+from drivers import ForceSensor, Robot, RobotCommand, RobotState, Wrench
 from teleop.config import SafetyConfig, load_config
+from teleop.contact import ContactDetector
 from teleop.controller import Controller
 from teleop.safety import SafetyState, Supervisor
 
@@ -32,17 +33,42 @@ MAX_FORCE_N = 60.0  # the operator and tissue forces fed in are within +-60 N (J
 WORKSPACE_M = (-0.05, 0.05)
 
 
+class StandInRobot(Robot):
+    """A robot the supervisor watches but the tests never read: they hand the readings in."""
+
+    def __init__(self, name: str, link: object = None) -> None:
+        super().__init__(name)
+        self.axis_names = ("x",)
+        self.position_limits_m = (WORKSPACE_M,)
+        self.link = link  # a CAN proxy's node link (drivers.can.link), which the supervisor watches
+
+    def _read_state(self) -> RobotState:
+        raise AssertionError("the tests hand the readings in")
+
+    def _write_command(self, command: RobotCommand) -> None:
+        raise AssertionError("the tests read the commands from the controller")
+
+
+class StandInSensor(ForceSensor):
+    def __init__(self, name: str, range_n: float) -> None:
+        super().__init__(name)
+        self.rated_range = (range_n,) * 6
+
+    def _read_wrench(self) -> Wrench:
+        raise AssertionError("the tests hand the readings in")
+
+    def _tare(self, samples: int) -> Wrench:
+        raise AssertionError("not tared here")
+
+
 def _rig(name: str, force_limit_n: float | None = 5.5) -> tuple[Controller, Supervisor, SafetyConfig]:
     ctl = CONTROLLERS[name]
     controller = Controller(ctl, ("x",), ("x",), force_limit_n=force_limit_n)
     safety = SafetyConfig(force_limit_n=force_limit_n, slave_workspace_m=WORKSPACE_M, stuck_window_s=None,
                           max_force_step_n=None, tissue_force_limit_n=1e9, max_effort_saturated_s=1e9,
                           max_reference_acceleration_m_s2=1e12, staleness_limit_s=1e9)
-    robot = dict(axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0)
-    sensor = dict(rated_range=(1e9,) * 6, fault_count=0)
-    supervisor = Supervisor(safety, controller, ctl.period_s, SimpleNamespace(name="master", **robot),
-                            SimpleNamespace(name="slave", **robot), SimpleNamespace(name="master_ft", **sensor),
-                            SimpleNamespace(name="slave_ft", **sensor), clock=lambda: 0.0)
+    supervisor = Supervisor(safety, controller, ctl.period_s, StandInRobot("master"), StandInRobot("slave"),
+                            StandInSensor("master_ft", 1e9), StandInSensor("slave_ft", 1e9), clock=lambda: 0.0)
     return controller, supervisor, safety
 
 
@@ -72,7 +98,7 @@ def test_references_stay_finite_bounded_and_continuous_under_any_forces_and_swit
     v_max = safety.max_reference_velocity_m_s
     bound = _per_step_bound(controller, v_max, dt)
     switched = controller.switched
-    controller.detector = SimpleNamespace(update=lambda t, value: False)  # the switching pattern is the test's
+    controller.detector = ContactDetector(math.inf, -math.inf, 0.0, 0.0)  # never switches: the pattern is the test's
     previous = (switched.master.position_m, switched.slave.position_m)
     for k, (hand_n, tissue_n, toggle) in enumerate(steps):
         if toggle:
@@ -144,13 +170,10 @@ def _readings(t: float, x_slave: float = 0.0, f_e: float = 0.0, f_h: float = 0.0
 def _can_rig():
     controller, _, safety = _rig("vcan_mva")
     link = SimpleNamespace(heartbeat_rx_s=0.0, activated_s=0.0, node_id=2)
-    slave = SimpleNamespace(name="slave", axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0,
-                            counters={}, link=link)
-    sensor = dict(rated_range=(30.0,) * 6, fault_count=0)
+    slave = StandInRobot("slave", link)
     can_master = SimpleNamespace(errors={"can0": 0})
-    supervisor = Supervisor(SafetyConfig(slave_workspace_m=WORKSPACE_M), controller, 1e-3,
-                            SimpleNamespace(name="master", axis_names=("x",), position_limits_m=(WORKSPACE_M,), fault_count=0),
-                            slave, SimpleNamespace(name="master_ft", **sensor), SimpleNamespace(name="slave_ft", **sensor),
+    supervisor = Supervisor(SafetyConfig(slave_workspace_m=WORKSPACE_M), controller, 1e-3, StandInRobot("master"), slave,
+                            StandInSensor("master_ft", 30.0), StandInSensor("slave_ft", 30.0),
                             devices={"slave": slave}, can_master=can_master, clock=lambda: NOW_S[0])
     return controller, supervisor, slave, can_master
 
@@ -158,11 +181,11 @@ def _can_rig():
 def test_bus_errors_and_corrupted_frames_are_detected_and_named():
     _, supervisor, slave, can_master = _can_rig()
     assert not supervisor.check(0.0, 0, *_readings(0.0))
-    slave.counters["tx_error"] = 1
+    slave.count("tx_error")
     assert supervisor.check(0.001, 1, *_readings(0.001))
     assert [(f.kind, f.device) for f in supervisor.faults] == [("bus_error", "slave")]
     can_master.errors["can0"] = 2
-    slave.counters["rx_corrupted"] = 1
+    slave.count("rx_corrupted")
     supervisor.check(0.002, 2, *_readings(0.002))
     assert [(f.kind, f.device) for f in supervisor.faults][1:] == [("frames_rejected", "slave"), ("bus_error", "bus can0")]
 

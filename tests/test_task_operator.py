@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from sim_backends.operator import OperatorConfig, RegulatedForce, TaskOperator
+from sim_backends.tissue import Tissue, TissueConfig
 from teleop.config import ConfigError, load_config
 
 PROFILE = {"profile": "regulated", "segments": [{"force_n": 2.0, "duration_s": 6.0}, {"force_n": 3.5, "duration_s": 6.0}],
@@ -28,6 +29,13 @@ class Handle:
         self.acceleration_m_s2 = (force_n - self.c * self.velocity_m_s - self.k * self.position_m) / self.m
         self.velocity_m_s += dt_s * self.acceleration_m_s2
         self.position_m += dt_s * self.velocity_m_s
+
+
+def _tissue_pressed_with(force_n: float) -> Tissue:
+    """A tissue the marker presses with ``force_n`` for as long as the test runs (never stepped)."""
+    tissue = Tissue(TissueConfig(touched_by="s"))
+    tissue.contact_force_n = force_n
+    return tissue
 
 
 def _press(config: OperatorConfig, seconds: float, dt_s: float = 1e-3) -> tuple[TaskOperator, Handle, list[tuple[float, float, float]]]:
@@ -111,7 +119,7 @@ def test_she_draws_only_while_she_perceives_contact_and_stops_when_the_line_is_l
                                   "resume_after_s": 0.2, "perception_time_constant_s": 0.0})
     operator = TaskOperator(config, seed=1, dt_s=dt)
     press, draw_handle, slave_y = Handle(), Handle(stiffness_n_per_m=10.0), SimpleNamespace(position_m=0.0)
-    tissue = SimpleNamespace(contact_force_n=1.0)
+    tissue = _tissue_pressed_with(1.0)
     forces = [0.0, 0.0, 0.0]
     operator.attach(press, draw_handle, slave_y, tissue, forces, 0, 1)
     drawing_at = {}
@@ -138,7 +146,7 @@ def test_a_lifted_marker_draws_nothing() -> None:
                             draw={"axis": "y", "ink_force_n": 0.5})
     operator = TaskOperator(config, seed=1, dt_s=dt)
     press, draw_handle, slave_y = Handle(), Handle(stiffness_n_per_m=10.0), SimpleNamespace(position_m=0.0)
-    tissue = SimpleNamespace(contact_force_n=0.2)  # touching, but below the marker's ink force
+    tissue = _tissue_pressed_with(0.2)  # touching, but below the marker's ink force
     forces = [0.0, 0.0, 0.0]
     operator.attach(press, draw_handle, slave_y, tissue, forces, 0, 1)
     for k in range(1, 5001):
