@@ -50,14 +50,15 @@ from teleop import analysis
 from teleop.config import ConfigError, ConfigIssue, LoadedConfig, load_config
 
 CONDITIONS = ("compensated", "baseline")
-#: Table 6 and 7 of the paper (5 participants x 10 trials), for the report
-PAPER = {
+#: Tables 6 and 7 of the paper (5 participants x 10 trials; mean, std) and its paired t-tests' p-values
+PAPER_CONDITIONS: dict[str, dict[str, tuple[float, float]]] = {
     "compensated": {"drawing_time_s": (18.67, 2.74), "break_points": (0.68, 0.90),
                     "operator_force_x_n": (1.84, 0.05), "tissue_force_x_n": (1.41, 0.22)},
     "baseline": {"drawing_time_s": (25.20, 2.45), "break_points": (4.24, 1.83),
                  "operator_force_x_n": (1.57, 0.48), "tissue_force_x_n": (1.55, 0.53)},
-    "p_values": {"drawing_time_s": "< 0.0001", "break_points": "< 0.0001"},
 }
+PAPER_P_VALUES = {"drawing_time_s": "< 0.0001", "break_points": "< 0.0001"}
+PAPER: dict[str, Any] = {**PAPER_CONDITIONS, "p_values": PAPER_P_VALUES}
 SCORES = ("drawing_time_s", "break_points", "fh_heart_amplitude_n")
 
 
@@ -219,7 +220,7 @@ def run_study(config: str | os.PathLike[str], trials: int | None, out: Path, *, 
     ``trials`` per condition, or the config's ``study.trials`` if None. Raises ``ConfigError`` if
     the config is not a drawing study or there are fewer than two trials.
     """
-    loaded = load_config(config, list(overrides), simulate=simulate)
+    loaded = load_config(Path(config), list(overrides), simulate=simulate)
     problems = check_study_config(loaded)
     if trials is None and loaded.run.study is not None:
         trials = loaded.run.study.trials
@@ -229,7 +230,7 @@ def run_study(config: str | os.PathLike[str], trials: int | None, out: Path, *, 
         raise ConfigError(problems, str(config))
     assert trials is not None
     for condition in CONDITIONS:  # every condition's config is valid before anything runs
-        load_config(config, [*overrides, *trial_overrides(loaded, condition, loaded.run.seed)], simulate=simulate)
+        load_config(Path(config), [*overrides, *trial_overrides(loaded, condition, loaded.run.seed)], simulate=simulate)
     out.mkdir(parents=True, exist_ok=True)
     todo = plan(loaded, trials)
     first_seed = loaded.run.seed
@@ -305,10 +306,9 @@ def markdown_tables(study: Mapping[str, Any]) -> str:
     c = study["compensated"]
     b = study["baseline"]
     p = study["p_values"]
-    paper = PAPER
 
     def paper_pm(condition: str, name: str) -> str:
-        mean, std = paper[condition][name]
+        mean, std = PAPER_CONDITIONS[condition][name]
         return f"{mean:.2f} ± {std:.2f}"
 
     lines = [

@@ -25,7 +25,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import can
 import cantools
@@ -122,7 +122,7 @@ class Protocol:
     def __init__(self, dbc_path: Path | str = DBC_PATH) -> None:
         self.database: Database = cantools.database.load_file(str(dbc_path), strict=True)  # type: ignore[assignment]
         definitions = self.database.dbc.attribute_definitions if self.database.dbc else {}
-        default_addressed = int(definitions["NodeAddressed"].default_value) if "NodeAddressed" in definitions else 1
+        default_addressed = int(definitions["NodeAddressed"].default_value or 0) if "NodeAddressed" in definitions else 1
         self.specs: dict[str, FrameSpec] = {}
         self._by_base: dict[int, FrameSpec] = {}
         for message in self.database.messages:
@@ -221,12 +221,14 @@ class Protocol:
                 return self._reject("wrong format")
             if data is None or len(data) != spec.length:
                 return self._reject("wrong length")
-            values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
-            return DecodedFrame(spec, node, message.arbitration_id, int(values["E2E_Counter"]), values)  # type: ignore[arg-type]
+            # without choices a message decodes to {signal name: number}
+            values = cast("dict[str, float]", spec.message.decode(bytes(data), decode_choices=False, scaling=True))
+            return DecodedFrame(spec, node, message.arbitration_id, int(values["E2E_Counter"]), values)
         except Exception:  # noqa: BLE001 - the decoder's promise is to never raise on input
             return self._reject("undecodable")
 
-    def _reject(self, reason: str) -> None:
+    def _reject(self, reason: str) -> DecodedFrame | None:
+        """Count a rejected frame; None, for ``decode`` to return."""
         self.rejected += 1
         self.rejections[reason] += 1
         return None

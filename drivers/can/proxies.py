@@ -113,9 +113,8 @@ class CanRobot(Robot):
         self.axis_names = tuple(config.axes)
         self.effort_unit = unit
         self.effort_limits = tuple((config.effort_limit or limit) for _ in config.axes)
-        self.position_limits_m = tuple(
-            tuple(lim) for lim in (config.position_limits_m or [(-workspace[a] / 2, workspace[a] / 2) for a in config.axes])
-        )  # type: ignore[assignment]
+        limits = config.position_limits_m or [(-workspace[a] / 2, workspace[a] / 2) for a in config.axes]
+        self.position_limits_m = tuple((float(lo), float(hi)) for lo, hi in limits)
         self._link = CanLink(self, config, resources)
         n = len(self.axis_names)
         self._positions = [0.0] * n
