@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from teleop.config import load_config
+from teleop.native import compiled_modules
 from teleop.service import Service
 
 
@@ -40,6 +41,9 @@ def main() -> None:
     run = loaded.run
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
           f"{__import__('os').cpu_count()} CPUs")
+    compiled, interpreted = compiled_modules()
+    print(f"per-cycle modules compiled (mypyc): {len(compiled)} of {len(compiled) + len(interpreted)}"
+          + (f"; interpreted: {', '.join(interpreted)}" if interpreted else ""))
     with tempfile.TemporaryDirectory() as tmp:
         for telemetry in (True, False):
             service = Service(loaded)

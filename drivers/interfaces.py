@@ -7,14 +7,14 @@ the ACTIVE state. Backends implement the ``_read_*`` / ``_write_*`` methods.
 from __future__ import annotations
 
 from abc import abstractmethod
-from typing import ClassVar
+from typing import ClassVar, Final
 
 from mypy_extensions import mypyc_attr
 
 from drivers.device import Device, DeviceState
 from drivers.types import RobotCommand, RobotState, TrackedPosition, Wrench
 
-_ACTIVE = DeviceState.ACTIVE
+_ACTIVE: Final = DeviceState.ACTIVE
 
 
 def _unimplemented(device: Device, method: str) -> NotImplementedError:

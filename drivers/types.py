@@ -7,9 +7,9 @@ cycle at 10 kHz, and a NamedTuple is immutable, cheap to build and cheap to unpa
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
-WRENCH_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
+WRENCH_AXES: Final = ("fx", "fy", "fz", "tx", "ty", "tz")
 
 
 class Wrench(NamedTuple):

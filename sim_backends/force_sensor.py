@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
 
 import numpy as np
 from scipy import signal
@@ -47,12 +47,11 @@ from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own
     Six,
 )
 from sim_backends.plant import LinearAxis
-from sim_backends.world import WORLD_AXES, world_from
+from sim_backends.world import WORLD_AXES, PhysicsStepListener, world_from
 
-_BLOCK = 4096
-_floor = math.floor
-_new_wrench = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
-_ACTIVE = DeviceState.ACTIVE
+_BLOCK: Final = 4096
+_new_wrench: Final = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
+_ACTIVE: Final = DeviceState.ACTIVE
 
 
 class _FilterSection:
@@ -81,7 +80,7 @@ class _DrivenChannel:
         self.noise: list[float] = []
 
 
-class _SampleChain:
+class _SampleChain(PhysicsStepListener):
     """The sample grid and the per-sample signal chain of one sensor; the world's physics listener.
 
     The blocks are filled by the sensor (``SimForceSensor._refill_blocks``): per undriven channel,
@@ -152,7 +151,7 @@ class _SampleChain:
                 self.count("saturated")
                 raw = limit if raw > 0 else -limit
             resolution = ch.resolution
-            fields[i + 1] = _floor(raw / resolution + 0.5) * resolution - offset[i]
+            fields[i + 1] = math.floor(raw / resolution + 0.5) * resolution - offset[i]
         self.latest = _new_wrench(Wrench, fields)
 
 

@@ -8,14 +8,13 @@ the heart axis, quantized at ``resolution_m`` as an encoder would.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
 
 from drivers import MotionTracker, TrackedPosition
 from sim_backends.config import HeartTrackerConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.world import world_from
 
-_floor = math.floor
-_new_tuple = tuple.__new__
+_new_tuple: Final = tuple.__new__
 
 
 class SimHeartTracker(MotionTracker):
@@ -31,4 +30,4 @@ class SimHeartTracker(MotionTracker):
         res = self._resolution
         world = self.world
         # tuple.__new__: the NamedTuple without its Python-level __new__, as this runs every cycle
-        return _new_tuple(TrackedPosition, (world.now_s, (_floor(world.heart_position_m / res + 0.5) * res,)))
+        return _new_tuple(TrackedPosition, (world.now_s, (math.floor(world.heart_position_m / res + 0.5) * res,)))

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Final
 
 from drivers import CommandError, DeviceState, Robot, RobotCommand, RobotState
 from sim_backends.config import SimRobotConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.plant import LinearAxis
 from sim_backends.world import world_from
 
-_isfinite = math.isfinite
 # RobotState from a 3-tuple without the NamedTuple's Python-level __new__: read_state runs twice a cycle
-_new_tuple = tuple.__new__
-_ACTIVE = DeviceState.ACTIVE
+_new_tuple: Final = tuple.__new__
+_ACTIVE: Final = DeviceState.ACTIVE
 
 
 class SimRobot(Robot):
@@ -84,7 +83,7 @@ class SimRobot(Robot):
             self._write_command(command)  # several axes, or a command of the wrong length (refused there)
             return
         effort = efforts[0]  # _write_command's loops for one axis, unrolled
-        if not _isfinite(effort):
+        if not math.isfinite(effort):
             raise CommandError(f"{self.name}: effort for axis {self.axis_names[0]!r} is {effort}, not finite")
         limit = self._limits[0]
         if effort > limit or effort < -limit:
@@ -109,7 +108,7 @@ class SimRobot(Robot):
             )
         latched = self._latched
         for i, effort in enumerate(efforts):  # refuse the whole command before any of it takes effect
-            if not _isfinite(effort):
+            if not math.isfinite(effort):
                 raise CommandError(f"{self.name}: effort for axis {self.axis_names[i]!r} is {effort}, not finite")
         for i, (effort, limit) in enumerate(zip(efforts, self._limits)):
             if effort > limit or effort < -limit:

@@ -18,7 +18,7 @@ force applied there explode). Simulated devices find the world through ``resourc
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Final
 
 from drivers import MissingResourceError, Simulator
 from sim_backends.config import NoiseConfig, RegulatedForce, WorldConfig  # noqa: F401 - re-exported: the backend's own configuration
@@ -27,11 +27,16 @@ from sim_backends.operator import Operator, TaskOperator
 from sim_backends.plant import LinearAxis
 from sim_backends.tissue import Tissue
 
-WORLD_AXES = ("x", "y", "z")
+WORLD_AXES: Final = ("x", "y", "z")
 
 
-class PhysicsStepListener(Protocol):
-    def physics_step(self, t_s: float) -> None: ...
+class PhysicsStepListener:
+    """What the world calls after every physics step, once the forces are known: a simulated
+    sensor's sample chain (``sim_backends.force_sensor``). A base class rather than a Protocol:
+    compiled, the world then calls it directly."""
+
+    def physics_step(self, t_s: float, on_grid: bool = True) -> None:
+        raise NotImplementedError(f"{type(self).__name__} does not implement physics_step")
 
 
 @dataclass

@@ -13,6 +13,7 @@ it is the tissue pushing the tool back: the force the tool applies to the tissue
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from drivers import RobotCommand, RobotState, TrackedPosition, Wrench
 from teleop.config import ControllerConfig
@@ -22,10 +23,9 @@ from teleop.impedance import ReferenceModel
 from teleop.pid import PID
 from teleop.switching import SwitchedAxis
 
-WRENCH_FIELD = {"x": 1, "y": 2, "z": 3}  # index of fx/fy/fz in a Wrench tuple (0 is the timestamp)
-_NAN = math.nan
+WRENCH_FIELD: Final = {"x": 1, "y": 2, "z": 3}  # index of fx/fy/fz in a Wrench tuple (0 is the timestamp)
 # RobotCommand from a 2-tuple without the NamedTuple's Python-level __new__: two per cycle
-_new_tuple = tuple.__new__
+_new_tuple: Final = tuple.__new__
 
 
 def axis_columns(axis: str) -> list[str]:
@@ -121,7 +121,7 @@ class Controller:
                slave_wrench: Wrench, heart: TrackedPosition | None) -> tuple[RobotCommand, RobotCommand]:
         positions_m, velocities_m = master.positions_m, master.velocities_m_s
         positions_s, velocities_s = slave.positions_m, slave.velocities_m_s
-        heart_m = heart.positions_m[0] if heart is not None else _NAN
+        heart_m = heart.positions_m[0] if heart is not None else math.nan
         switched = self.switched
         x_slave = positions_s[self._switched_slave_index]
         self._detect_contact(t_s, x_slave, slave_wrench, heart_m)
@@ -174,7 +174,7 @@ class Controller:
         The models are parked on those references, at rest, so that the telemetry row shows what
         the robots track. ``zero_*``: that robot gets zero effort (its state is unusable).
         """
-        heart_m = heart.positions_m[0] if heart is not None else _NAN
+        heart_m = heart.positions_m[0] if heart is not None else math.nan
         switched = self.switched
         # contact is still detected, for the record (the models are parked below whatever it says)
         self._detect_contact(t_s, slave.positions_m[self._switched_slave_index], slave_wrench, heart_m)

@@ -8,6 +8,7 @@ its parts by their interfaces (``Robot``, ``ForceSensor``, ...) and calls them d
 
 from __future__ import annotations
 
+from typing import Final
 import time
 from collections.abc import Callable
 
@@ -15,7 +16,7 @@ from drivers import Firmware, ForceSensor, MotionTracker, Robot, Simulator
 from teleop.controller import Controller
 from teleop.safety import Supervisor
 
-_SPIN_S = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
+_SPIN_S: Final = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
 
 
 class ControlLoop:

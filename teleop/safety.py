@@ -52,15 +52,14 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 from drivers import Device, ForceSensor, MotionTracker, Robot, RobotState, TrackedPosition, Wrench
 from teleop.config import SafetyConfig
 from teleop.controller import WRENCH_FIELD, Controller
 
-_isfinite = math.isfinite
 
-FAULT_KINDS = (
+FAULT_KINDS: Final = (
     "non_finite", "stale", "node_silent", "sensor_saturated", "sensor_stuck", "sensor_jump", "frames_rejected", "frames_lost",
     "bus_error", "device_fault", "tissue_force", "workspace", "reference_velocity", "reference_acceleration",
     "effort_saturated",
@@ -73,7 +72,7 @@ class SafetyState(enum.Enum):
     RETREAT = 2
 
 
-_OK = SafetyState.OK
+_OK: Final = SafetyState.OK
 
 
 @dataclass(frozen=True)
@@ -189,7 +188,7 @@ class Supervisor:
         overflow), the oldest timestamp says whether anything is stale, and only a failed test
         looks closer to say which reading it was.
         """
-        if cycle < self._next_full_check and _isfinite(
+        if cycle < self._next_full_check and math.isfinite(
                 master_wrench[self._force_field] + slave_wrench[self._force_field] + master[1][self._master_axis]
                 + slave[1][self._slave_axis] + (heart[1][0] if heart is not None else 0.0)):
             return self._state is not _OK
@@ -203,7 +202,7 @@ class Supervisor:
             total += sum(heart[1], 0.0)
             oldest = min(oldest, heart[0])
         now = self.clock()
-        if not _isfinite(total) or now - oldest > self._staleness_limit_s:
+        if not math.isfinite(total) or now - oldest > self._staleness_limit_s:
             self._diagnose_readings(t_s, now, cycle, master, slave, master_wrench, slave_wrench, heart)
         i_f = self._force_field
         f_h = master_wrench[i_f]
@@ -212,7 +211,7 @@ class Supervisor:
                 not -self._slave_range_n < f_e < self._slave_range_n:
             self._diagnose_forces(t_s, cycle, f_h, f_e)
         x_s = positions_s[self._slave_axis]
-        if not self._workspace_lo <= x_s <= self._workspace_hi and _isfinite(x_s):
+        if not self._workspace_lo <= x_s <= self._workspace_hi and math.isfinite(x_s):
             self._fault("workspace", self.slave.name, f"slave at {x_s:.4f} m along {self._axis}, outside "
                                                       f"[{self._workspace_lo:g}, {self._workspace_hi:g}] m", t_s, cycle)
         step = self._max_force_step_n
@@ -231,7 +230,7 @@ class Supervisor:
             if reading is None:
                 continue
             values = [reading[0], *(v for part in reading[1:] for v in (part if isinstance(part, tuple) else (part,)))]
-            if not all(_isfinite(v) for v in values):
+            if not all(math.isfinite(v) for v in values):
                 self._fault("non_finite", name, f"reading {tuple(reading)} has a NaN or infinite value", t_s, cycle)
                 self._unusable.add(name)
             elif now - reading[0] > self._staleness_limit_s:
@@ -240,9 +239,9 @@ class Supervisor:
                 self._unusable.add(name)
 
     def _diagnose_forces(self, t_s: float, cycle: int, f_h: float, f_e: float) -> None:
-        if not -self._master_range_n < f_h < self._master_range_n and _isfinite(f_h):
+        if not -self._master_range_n < f_h < self._master_range_n and math.isfinite(f_h):
             self._fault("sensor_saturated", self.master_sensor.name, f"f_h = {f_h:.3f} N is at the rated range", t_s, cycle)
-        if not -self._slave_range_n < f_e < self._slave_range_n and _isfinite(f_e):
+        if not -self._slave_range_n < f_e < self._slave_range_n and math.isfinite(f_e):
             self._fault("sensor_saturated", self.slave_sensor.name, f"f_e = {f_e:.3f} N is at the rated range", t_s, cycle)
         if f_e > self._tissue_force_limit_n:
             self._fault("tissue_force", self.slave_sensor.name,
@@ -279,7 +278,7 @@ class Supervisor:
     def _diagnose_steps(self, t_s: float, cycle: int, f_h: float, f_e: float) -> None:
         # the first cycle, and a reading after a non-finite one, have nothing finite to compare with
         for sensor, value, last in ((self.slave_sensor, f_e, self._last_slave_force), (self.master_sensor, f_h, self._last_master_force)):
-            if _isfinite(value) and _isfinite(last) and abs(value - last) > self._max_force_step_n:
+            if math.isfinite(value) and math.isfinite(last) and abs(value - last) > self._max_force_step_n:
                 self._fault("sensor_jump", sensor.name, f"force went from {last:.3f} N to {value:.3f} N in one cycle "
                             f"(limit {self._max_force_step_n:g} N)", t_s, cycle)
 

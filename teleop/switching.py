@@ -19,10 +19,11 @@ The master and slave reference models of one axis, and what happens at a contact
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from teleop.impedance import Impedance, ReferenceModel, blend
 
-_BLEND_STEPS = 1000
+_BLEND_STEPS: Final = 1000
 
 
 class SwitchedAxis:
