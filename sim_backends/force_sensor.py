@@ -38,7 +38,7 @@ from typing import Any, ClassVar, Final
 import numpy as np
 from scipy import signal
 
-from drivers import DeviceState, ForceSensor, Wrench
+from drivers import ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
 from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
     ATIGammaConfig,
@@ -51,7 +51,6 @@ from sim_backends.world import WORLD_AXES, PhysicsStepListener, world_from
 
 _BLOCK: Final = 4096
 _new_wrench: Final = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
-_ACTIVE: Final = DeviceState.ACTIVE
 
 
 class _FilterSection:
@@ -237,16 +236,6 @@ class SimForceSensor(ForceSensor):
     # -- ForceSensor ----------------------------------------------------------------------------
     def _on_configure(self) -> None:
         self._chain.physics_step(self.world.time_s, on_grid=False)
-
-    def read_wrench(self) -> Wrench:
-        # ``ForceSensor.read_wrench`` with the state check and _read_wrench written in: one Python
-        # call a read rather than two, twice a cycle. The check is the same (anything but ACTIVE
-        # raises DeviceStateError); a sensor with injected faults reads through _read_faulty.
-        if self._state is not _ACTIVE:
-            self._require("read_wrench", _ACTIVE)
-        if self._injected_faults:
-            return self._read_faulty()
-        return self._chain.latest
 
     def _read_wrench(self) -> Wrench:
         return self._read_faulty() if self._injected_faults else self._chain.latest

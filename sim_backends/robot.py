@@ -6,14 +6,13 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
-from drivers import CommandError, DeviceState, Robot, RobotCommand, RobotState
+from drivers import CommandError, Robot, RobotCommand, RobotState
 from sim_backends.config import SimRobotConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.plant import LinearAxis
 from sim_backends.world import world_from
 
 # RobotState from a 3-tuple without the NamedTuple's Python-level __new__: read_state runs twice a cycle
 _new_tuple: Final = tuple.__new__
-_ACTIVE: Final = DeviceState.ACTIVE
 
 
 class SimRobot(Robot):
@@ -42,7 +41,6 @@ class SimRobot(Robot):
         self._body = self.world.add_robot(name, self.axis_names, self._plants)
         self._limits = tuple(self.effort_limits)
         self._n_axes = len(self._plants)
-        self._single_plant = self._plants[0] if self._n_axes == 1 else None  # the paper's simulation: one axis
         self._latched = self._body.efforts  # the world reads the efforts from this list; updated in place
 
     @classmethod
@@ -62,34 +60,6 @@ class SimRobot(Robot):
 
     def _on_shutdown(self) -> None:
         self._body.efforts[:] = [0.0] * len(self._plants)
-
-    # read_state and write_command: ``Robot``'s, with the state check and the one-axis case (the
-    # paper's simulation) written in, so that each of the loop's two reads and two writes a cycle
-    # is one Python call rather than two. The check is the same: anything but ACTIVE raises
-    # DeviceStateError. Several axes go through _read_state / _write_command, as before.
-    def read_state(self) -> RobotState:
-        if self._state is not _ACTIVE:
-            self._require("read_state", _ACTIVE)
-        p = self._single_plant
-        if p is not None:
-            return _new_tuple(RobotState, (self.world.now_s, (p.position_m,), (p.velocity_m_s,)))
-        return self._read_state()
-
-    def write_command(self, command: RobotCommand) -> None:
-        if self._state is not _ACTIVE:
-            self._require("write_command", _ACTIVE)
-        efforts = command[1]  # RobotCommand is (timestamp_s, efforts): indexing costs less than the field name
-        if self._single_plant is None or len(efforts) != 1:
-            self._write_command(command)  # several axes, or a command of the wrong length (refused there)
-            return
-        effort = efforts[0]  # _write_command's loops for one axis, unrolled
-        if not math.isfinite(effort):
-            raise CommandError(f"{self.name}: effort for axis {self.axis_names[0]!r} is {effort}, not finite")
-        limit = self._limits[0]
-        if effort > limit or effort < -limit:
-            self.count("effort_saturated")
-            effort = limit if effort > 0 else -limit
-        self._latched[0] = effort
 
     def _read_state(self) -> RobotState:
         plants = self._plants

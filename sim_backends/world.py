@@ -195,28 +195,14 @@ class SimWorld(Simulator):
         if dt_s != last_dt:
             n = self._substeps(dt_s)
         h = self.physics_dt_s
-        heart = self.heart
-        tissue, tissue_plant = self.tissue, self._tissue_plant
-        operator, operator_plant = self.operator, self._operator_plant
         task = self.task_operator
         for _ in range(n):
             steps = self._steps = self._steps + 1
             t = steps * h
             for plant, efforts, i in self._plant_efforts:
                 plant.step(efforts[i])
-            # _update_interactions(t, h), written out (h > 0 here): it runs every physics step, and
-            # the call costs about as much as the body. Keep the two in step.
-            x_e, v_e = heart.position_velocity(t)
-            self.heart_position_m = x_e
-            self.heart_velocity_m_s = v_e
-            if tissue_plant is not None:
-                self._tissue_force_vector[self.heart_axis] = -tissue.step(  # type: ignore[union-attr]
-                    tissue_plant.position_m, tissue_plant.velocity_m_s, x_e, v_e, h)  # the tissue pushes the tool back
-            if operator_plant is not None:
-                self._operator_force_vector[self.operator_axis] = operator.step(  # type: ignore[union-attr]
-                    t, operator_plant.position_m, operator_plant.velocity_m_s, operator_plant.acceleration_m_s2
-                )
-            elif task is not None:
+            self._update_interactions(t, h)
+            if task is not None:
                 task.step(t)
             for listener in self._listeners:
                 listener.physics_step(t)
@@ -226,13 +212,13 @@ class SimWorld(Simulator):
         x_e, v_e = self.heart.position_velocity(t)
         self.heart_position_m = x_e
         self.heart_velocity_m_s = v_e
-        plant = self._tissue_plant
-        if plant is not None:
-            force = self.tissue.step(plant.position_m, plant.velocity_m_s, x_e, v_e, h) if h > 0.0 else 0.0  # type: ignore[union-attr]
+        tissue, plant = self.tissue, self._tissue_plant
+        if tissue is not None and plant is not None:
+            force = tissue.step(plant.position_m, plant.velocity_m_s, x_e, v_e, h) if h > 0.0 else 0.0
             self._tissue_force_vector[self.heart_axis] = -force  # the tissue pushes the tool back
-        plant = self._operator_plant
-        if plant is not None:
-            self._operator_force_vector[self.operator_axis] = self.operator.step(  # type: ignore[union-attr]
+        operator, plant = self.operator, self._operator_plant
+        if operator is not None and plant is not None:
+            self._operator_force_vector[self.operator_axis] = operator.step(
                 t, plant.position_m, plant.velocity_m_s, plant.acceleration_m_s2
             )
 

@@ -90,10 +90,7 @@ class ReferenceModel:
         self._k = impedance.stiffness_n_per_m
 
     def step(self, force_n: float) -> float:
-        """Advance one period with ``force_n`` held; return the new reference position.
-
-        (``SwitchedAxis.step`` writes this out for its two models: keep the two in step.)
-        """
+        """Advance one period with ``force_n`` held; return the new reference position."""
         u = force_n + self._k * self.anchor_m
         x, v = self.position_m, self.velocity_m_s
         position = self.position_m = self._a00 * x + self._a01 * v + self._b0 * u

@@ -97,16 +97,8 @@ class SwitchedAxis:
 
     def step(self, hand_force_n: float, tissue_force_n: float) -> tuple[float, float]:
         """Eqs. (1)-(2) for one period: the master sees f_h only; the slave k_f f_h - f_e in contact,
-        with k_f f_h capped at ``force_limit_n``.
-
-        Each model advances as ``ReferenceModel.step`` does, written out here: this runs every
-        control cycle, and the two calls cost more than the arithmetic they wrap.
-        """
-        m = self.master
-        u = hand_force_n + m._k * m.anchor_m
-        x, v = m.position_m, m.velocity_m_s
-        xr_m = m.position_m = m._a00 * x + m._a01 * v + m._b0 * u
-        m.velocity_m_s = m._a10 * x + m._a11 * v + m._b1 * u
+        with k_f f_h capped at ``force_limit_n``."""
+        xr_m = self.master.step(hand_force_n)
         slave_input = self.force_scale * hand_force_n
         cap = self.force_limit_n
         if slave_input > cap:
@@ -116,9 +108,5 @@ class SwitchedAxis:
         self.commanded_force_n = slave_input
         if self.in_contact:
             slave_input -= tissue_force_n
-        m = self.slave
-        u = slave_input + m._k * m.anchor_m
-        x, v = m.position_m, m.velocity_m_s
-        xr_s = m.position_m = m._a00 * x + m._a01 * v + m._b0 * u
-        m.velocity_m_s = m._a10 * x + m._a11 * v + m._b1 * u
+        xr_s = self.slave.step(slave_input)
         return xr_m, xr_s
