@@ -21,7 +21,11 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final
 
 from drivers import MissingResourceError, Simulator
-from sim_backends.config import NoiseConfig, RegulatedForce, WorldConfig  # noqa: F401 - re-exported: the backend's own configuration
+from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
+    NoiseConfig,
+    RegulatedForce,
+    WorldConfig,
+)
 from sim_backends.heart import HeartMotion
 from sim_backends.operator import Operator, TaskOperator
 from sim_backends.plant import LinearAxis
@@ -88,7 +92,7 @@ class SimWorld(Simulator):
         self.operator_axis = WORLD_AXES.index(config.operator.axis) if config.operator else 0
         self.truth_names = self.truth_names + self._task_truth_names()
         self.bodies: dict[str, Body] = {}
-        # every axis as (its step, the list holding its latched effort, the index in that list)
+        # every axis as (its plant, the list holding its latched effort, the index in that list)
         self._plant_efforts: list[tuple[LinearAxis, list[float], int]] = []
         self._substeps_for: tuple[float, int] = (0.0, 0)
         self._listeners: list[PhysicsStepListener] = []
