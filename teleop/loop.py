@@ -8,15 +8,17 @@ its parts by their interfaces (``Robot``, ``ForceSensor``, ...) and calls them d
 
 from __future__ import annotations
 
-from typing import Final
 import time
 from collections.abc import Callable
+from typing import Final
 
 from drivers import Firmware, ForceSensor, MotionTracker, Robot, Simulator
 from teleop.controller import Controller
 from teleop.safety import Supervisor
 
 _SPIN_S: Final = 300e-6  # wall clock: the last part of the wait is spent spinning on perf_counter
+#: cycles between calls of ``checkpoint`` (see ControlLoop)
+CHECKPOINT_EVERY: Final = 1000
 
 
 class ControlLoop:
@@ -26,13 +28,17 @@ class ControlLoop:
     ``firmware``: in-process simulated nodes, polled after the SYNC and after the commands.
     ``record``: takes each recorded cycle's row (``Service.telemetry_columns`` order), every
     ``decimation`` cycles. ``truth``: the world's ground-truth values, appended to each row.
+    ``checkpoint``: an interpreted function, called every ``CHECKPOINT_EVERY`` cycles. CPython
+    runs pending signal handlers (SIGINT, SIGTERM) and hands the GIL to other threads (the
+    telemetry writer) only while it runs interpreted code, which compiled code by itself never
+    does; a call to any Python function is enough.
     """
 
     def __init__(self, master: Robot, slave: Robot, master_sensor: ForceSensor, slave_sensor: ForceSensor,
                  heart_tracker: MotionTracker | None, controller: Controller, supervisor: Supervisor | None,
                  world: Simulator | None, sync: Callable[[], None] | None, firmware: Firmware | None,
                  record: Callable[[list[float]], None] | None, truth: Callable[[], tuple[float, ...]] | None,
-                 decimation: int) -> None:
+                 decimation: int, checkpoint: Callable[[], None] | None = None) -> None:
         self.master, self.slave = master, slave
         self.master_sensor, self.slave_sensor = master_sensor, slave_sensor
         self.heart_tracker = heart_tracker
@@ -44,6 +50,7 @@ class ControlLoop:
         self.record = record
         self.truth = truth
         self.decimation = decimation
+        self.checkpoint = checkpoint
         #: set (by a signal handler, say) to end the loop after the current cycle
         self.stop_reason: str | None = None
         #: cycles completed so far: an error in cycle k leaves k
@@ -61,9 +68,12 @@ class ControlLoop:
         supervisor = self.supervisor
         world, sync, firmware = self.world, self.sync, self.firmware
         record, truth, decimation = self.record, self.truth, self.decimation
+        checkpoint = self.checkpoint
         progress_every = max(1, cycles // 200)
         deadline = time.perf_counter()
         for k in range(cycles):
+            if checkpoint is not None and k % CHECKPOINT_EVERY == 0:
+                checkpoint()
             if self.stop_reason is not None:
                 return
             if wall_clock:

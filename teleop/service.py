@@ -236,7 +236,7 @@ class Service:
             self.master, self.slave, self.master_sensor, self.slave_sensor, self.heart_tracker, self.controller,
             self.supervisor, world, self.can_master.sync if self.can_master is not None else None, self.firmware,
             writer.append if writer is not None else None, getattr(world, "truth_values", None),
-            run.telemetry.decimation)
+            run.telemetry.decimation, checkpoint=_let_python_run)
         loop.stop_reason = self._stop_reason
         previous = self._install_signal_handlers()
         result = RunResult(0, 0.0, 0.0, telemetry_path=telemetry_path)
@@ -296,6 +296,11 @@ class Service:
         self._stop_reason = reason
         if self._loop is not None:
             self._loop.stop_reason = reason
+
+
+def _let_python_run() -> None:
+    """The compiled loop's checkpoint (teleop.loop.ControlLoop): being interpreted, a call to it is
+    where CPython runs a pending SIGINT or SIGTERM handler and lets other threads have the GIL."""
 
 
 def _open_port(name: str, bus: BusConfig) -> CanPort:

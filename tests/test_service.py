@@ -1,8 +1,10 @@
 """The service: lifecycle ownership, wall-clock pacing, clean shutdown on signals, telemetry kept."""
 
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import pytest
 from drivers import DeviceState
 from teleop import analysis
 from teleop.config import load_config
+from teleop.loop import CHECKPOINT_EVERY, ControlLoop
 from teleop.service import Service
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,3 +66,29 @@ def test_a_signal_stops_the_run_cleanly_and_keeps_the_telemetry(tmp_path, sig, s
     # every cycle that ran is in the file: nothing buffered was lost on the way out
     assert table["cycle"][-1] == rows - 1
     assert (out / "metrics.json").exists()
+
+
+def test_a_signal_stops_a_run_with_neither_telemetry_nor_progress():
+    """The compiled loop runs no Python code of its own: its checkpoint is where the handler runs."""
+    service = Service(load_config(MVA, ["duration_s=100"]))
+    with service:
+        timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            result = service.run(None)
+        finally:
+            timer.cancel()
+    assert result.stopped_by == "SIGINT"
+    assert 0 < result.cycles < 1_000_000
+
+
+def test_the_loop_calls_its_checkpoint_every_checkpoint_every_cycles():
+    calls = []
+    service = Service(load_config(MVA, ["duration_s=0.25"]))  # 2500 cycles
+    with service:
+        loop = ControlLoop(service.master, service.slave, service.master_sensor, service.slave_sensor,
+                           service.heart_tracker, service.controller, service.supervisor, service.world, None, None,
+                           None, None, 1, checkpoint=lambda: calls.append(loop.cycles_done))
+        loop.run(2500, service.run_config.controller.period_s, wall_clock=False)
+    assert calls == [0, CHECKPOINT_EVERY, 2 * CHECKPOINT_EVERY]
+    assert loop.cycles_done == 2500
