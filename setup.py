@@ -7,9 +7,10 @@ faster (README, Speed).
 
 ``TELEOP_PURE_PYTHON=1`` builds nothing: the same sources run interpreted, with the same results.
 An editable install keeps its extensions next to the sources, where Python would import them
-before the sources; a pure build removes the ones a compiled build left there.
+before the sources; a pure build removes the ones a compiled build for this interpreter left there.
 """
 
+import importlib.machinery
 import os
 import runpy
 from pathlib import Path
@@ -21,11 +22,9 @@ COMPILED_SOURCES = runpy.run_path(str(HERE / "teleop" / "native.py"))["COMPILED_
 GROUP = "teleop_native"  # the shared library of the compiled group: teleop_native__mypyc.*.so
 
 if os.environ.get("TELEOP_PURE_PYTHON") == "1":
-    for source in COMPILED_SOURCES:
-        for extension in (HERE / source).parent.glob(f"{Path(source).stem}.cpython-*"):
-            extension.unlink()
-    for library in HERE.glob(f"{GROUP}__mypyc.cpython-*"):
-        library.unlink()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]  # this interpreter's builds only
+    for extension in [HERE / source.replace(".py", suffix) for source in COMPILED_SOURCES] + [HERE / f"{GROUP}__mypyc{suffix}"]:
+        extension.unlink(missing_ok=True)
     setup()
 else:
     from mypyc.build import mypycify

@@ -80,7 +80,7 @@ class Robot(Device):
 
     @property
     def dof(self) -> int:
-        return len(self.axis_names)
+        return len(getattr(self, "axis_names"))  # noqa: B009 - a subclass may set it at class level (Supervisor)
 
     @classmethod
     def nominal_transfer_function(cls, config: object, axis: str) -> tuple[tuple[float, ...], tuple[float, ...]] | None:

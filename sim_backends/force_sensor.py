@@ -38,6 +38,8 @@ from typing import Any, ClassVar, Final
 import numpy as np
 from scipy import signal
 
+from mypy_extensions import mypyc_attr
+
 from drivers import ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
 from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
@@ -154,6 +156,7 @@ class _SampleChain(PhysicsStepListener):
         self.latest = _new_wrench(Wrench, fields)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimForceSensor(ForceSensor):
     Config: ClassVar[type[ForceSensorConfig]] = ForceSensorConfig
 
@@ -295,9 +298,11 @@ class SimForceSensor(ForceSensor):
         return tuple(WORLD_AXES[i] for i in self._driven)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimJR3(SimForceSensor):
     Config: ClassVar[type[JR3Config]] = JR3Config
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimATIGamma(SimForceSensor):
     Config: ClassVar[type[ATIGammaConfig]] = ATIGammaConfig

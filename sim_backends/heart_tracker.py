@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import Any, ClassVar, Final
 
+from mypy_extensions import mypyc_attr
+
 from drivers import MotionTracker, TrackedPosition
 from sim_backends.config import HeartTrackerConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.world import world_from
@@ -17,6 +19,7 @@ from sim_backends.world import world_from
 _new_tuple: Final = tuple.__new__
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimHeartTracker(MotionTracker):
     Config: ClassVar[type[HeartTrackerConfig]] = HeartTrackerConfig
 

@@ -20,15 +20,18 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from mypy_extensions import mypyc_attr
+
 from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
     EQ5_DENOMINATOR,
     EQ5_NUMERATOR,
     WORKSPACE_M,
     PhantomConfig,
 )
-from sim_backends.robot import SimRobot
+from sim_backends.robot import SimRobot, SimRobotConfig  # noqa: F401 - re-exported, as before
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimPhantom(SimRobot):
     Config: ClassVar[type[PhantomConfig]] = PhantomConfig
     effort_unit = "model unit of eq. (5)"

@@ -27,10 +27,13 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from mypy_extensions import mypyc_attr
+
 from sim_backends.config import QuanserConfig  # noqa: F401 - re-exported: the backend's own configuration
-from sim_backends.robot import SimRobot
+from sim_backends.robot import SimRobot, SimRobotConfig  # noqa: F401 - re-exported, as before
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimQuanserPlanar(SimRobot):
     Config: ClassVar[type[QuanserConfig]] = QuanserConfig
     ALL_AXES: tuple[str, ...] = ("x", "y")

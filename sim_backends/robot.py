@@ -6,6 +6,8 @@ import math
 from collections.abc import Sequence
 from typing import Any, Final
 
+from mypy_extensions import mypyc_attr
+
 from drivers import CommandError, Robot, RobotCommand, RobotState
 from sim_backends.config import SimRobotConfig  # noqa: F401 - re-exported: the backend's own configuration
 from sim_backends.plant import LinearAxis
@@ -15,6 +17,7 @@ from sim_backends.world import world_from
 _new_tuple: Final = tuple.__new__
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimRobot(Robot):
     """A robot whose axes are ``LinearAxis`` plants stepped by the world.
 

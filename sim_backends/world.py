@@ -20,10 +20,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final
 
+from mypy_extensions import mypyc_attr
+
 from drivers import MissingResourceError, Simulator
-from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
+from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration and its parts
+    HeartConfig,
     NoiseConfig,
+    OperatorConfig,
     RegulatedForce,
+    TissueConfig,
     WorldConfig,
 )
 from sim_backends.heart import HeartMotion
@@ -34,6 +39,7 @@ from sim_backends.tissue import Tissue
 WORLD_AXES: Final = ("x", "y", "z")
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class PhysicsStepListener:
     """What the world calls after every physics step, once the forces are known: a simulated
     sensor's sample chain (``sim_backends.force_sensor``). A base class rather than a Protocol:
@@ -69,6 +75,7 @@ class Body:
         return 0.0 if i is None else self.plants[i].acceleration_m_s2
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled; other packages may subclass it
 class SimWorld(Simulator):
     """Backend ``sim.world``."""
 

@@ -9,7 +9,7 @@ its parts by their interfaces (``Robot``, ``ForceSensor``, ...) and calls them d
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Final
 
 from drivers import Firmware, ForceSensor, MotionTracker, Robot, Simulator
@@ -37,7 +37,7 @@ class ControlLoop:
     def __init__(self, master: Robot, slave: Robot, master_sensor: ForceSensor, slave_sensor: ForceSensor,
                  heart_tracker: MotionTracker | None, controller: Controller, supervisor: Supervisor | None,
                  world: Simulator | None, sync: Callable[[], None] | None, firmware: Firmware | None,
-                 record: Callable[[list[float]], None] | None, truth: Callable[[], tuple[float, ...]] | None,
+                 record: Callable[[list[float]], None] | None, truth: Callable[[], Sequence[float]] | None,
                  decimation: int, checkpoint: Callable[[], None] | None = None) -> None:
         self.master, self.slave = master, slave
         self.master_sensor, self.slave_sensor = master_sensor, slave_sensor
@@ -106,7 +106,7 @@ class ControlLoop:
                 row = controller.last_row
                 row.insert(0, k)
                 if truth is not None:
-                    row += truth()
+                    row.extend(truth())
                 if supervisor is not None:
                     row.append(supervisor.state_code)
                 record(row)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 import importlib.machinery
 import importlib.util
+import sys
 from pathlib import Path
 
 #: the per-cycle modules: the loop, the controller, the supervisor, the device interfaces and the
@@ -72,21 +73,36 @@ def is_stale(python: Path, extension: Path) -> bool:
     return python.exists() and python.stat().st_mtime > extension.stat().st_mtime + _STALE_MARGIN_S
 
 
+def _package_dirs(package: str) -> list[Path]:
+    """Where a top-level package's modules are, found without importing it (an import could run
+    the very extensions being checked, and fail on them)."""
+    for finder in sys.meta_path:
+        find_spec = getattr(finder, "find_spec", None)
+        spec = find_spec(package, None) if find_spec is not None else None
+        if spec is not None and spec.submodule_search_locations:
+            return [Path(location) for location in spec.submodule_search_locations]
+    return []
+
+
 def stale_extensions() -> list[str]:
-    """The sources edited after their extension was built (they would not run): paths, or []."""
+    """The sources edited after their extension was built (they would not run): paths, or [].
+
+    Every extension beside a source counts, listed in ``COMPILED_SOURCES`` or not (one dropped
+    from the list still shadows its source). A checkout that rewrites a source counts as an edit.
+    """
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]  # this interpreter's, e.g. .cpython-311-x86_64-linux-gnu.so
     stale = []
-    for source in COMPILED_SOURCES:
-        spec = importlib.util.find_spec(_module_name(source))
-        if spec is None or spec.origin is None or not _is_extension(spec.origin):
-            continue
-        extension = Path(spec.origin)
-        python = extension.parent / Path(source).name
-        if is_stale(python, extension):
-            stale.append(str(python))
+    for package in sorted({source.split("/")[0] for source in COMPILED_SOURCES}):
+        for directory in _package_dirs(package):
+            for extension in sorted(directory.rglob(f"*{suffix}")):
+                python = extension.with_name(extension.name.removesuffix(suffix) + ".py")
+                if is_stale(python, extension):
+                    stale.append(str(python))
     return stale
 
 
 def stale_message(stale: list[str]) -> str:
     return (f"{len(stale)} source file(s) changed after they were compiled, so the compiled code would run "
-            f"instead of them: {', '.join(stale)}. Rebuild with `pip install -e .` (about a minute), or "
-            "reinstall with TELEOP_PURE_PYTHON=1 set to run them interpreted.")
+            f"instead of them: {', '.join(stale)}. Rebuild with `pip install -e .` (about a minute; a git "
+            "checkout that rewrote them counts as a change), or reinstall with TELEOP_PURE_PYTHON=1 set to run "
+            "them interpreted.")

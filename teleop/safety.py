@@ -113,14 +113,18 @@ class Supervisor:
         self.master_sensor, self.slave_sensor, self.heart_tracker = master_sensor, slave_sensor, heart_tracker
         axis = controller.config.axis
         self._axis = axis
-        self._slave_axis = slave.axis_names.index(axis)
-        self._master_axis = master.axis_names.index(axis)
+        # The devices' descriptions through getattr, not attribute access: compiled, that reads the
+        # interface's own slot, and a backend from another package may set them as class
+        # attributes or properties instead.
+        self._slave_axis = getattr(slave, "axis_names").index(axis)  # noqa: B009
+        self._master_axis = getattr(master, "axis_names").index(axis)  # noqa: B009
         self._force_field = WRENCH_FIELD[axis]
-        self._master_range_n = 0.999 * master_sensor.rated_range[self._force_field - 1]
-        self._slave_range_n = 0.999 * slave_sensor.rated_range[self._force_field - 1]
-        workspace = config.slave_workspace_m or tuple(slave.position_limits_m[self._slave_axis])
+        self._master_range_n = 0.999 * getattr(master_sensor, "rated_range")[self._force_field - 1]  # noqa: B009
+        self._slave_range_n = 0.999 * getattr(slave_sensor, "rated_range")[self._force_field - 1]  # noqa: B009
+        workspace = config.slave_workspace_m or tuple(getattr(slave, "position_limits_m")[self._slave_axis])  # noqa: B009
         self._workspace_lo, self._workspace_hi = float(workspace[0]), float(workspace[1])
-        self._master_lo, self._master_hi = (float(v) for v in master.position_limits_m[self._master_axis])
+        master_limits = getattr(master, "position_limits_m")[self._master_axis]  # noqa: B009
+        self._master_lo, self._master_hi = float(master_limits[0]), float(master_limits[1])
         self._full_check_every = max(1, round(1.0 / (config.check_rate_hz * period_s)))
         self._next_full_check = 0
         check_period_s = period_s * self._full_check_every
