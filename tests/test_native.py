@@ -13,8 +13,8 @@ from drivers.registry import INTERFACES, register_backend, unimplemented_methods
 from sim_backends.quanser import SimQuanserPlanar
 from teleop.config import SafetyConfig, load_config
 from teleop.controller import Controller
-from teleop.safety import Supervisor
 from teleop.native import COMPILED_SOURCES, compiled_modules, is_stale, stale_extensions
+from teleop.safety import Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 
