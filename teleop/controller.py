@@ -102,12 +102,14 @@ class Controller:
                               self._master_pids, self._slave_pids))
         self._switched_slave_index = self._slave_index[0]
         self._switched_wrench_index = self._wrench_index[0]
+        self._single_axis = len(axes) == len(master_axes) == len(slave_axes) == 1
+        self._master_pid, self._slave_pid = self._master_pids[0], self._slave_pids[0]
         self.last_row: list[float] = []
 
     @property
     def switched_pids(self) -> tuple[PID, PID]:
         """The master's and the slave's PID on the switched axis."""
-        return self._master_pids[0], self._slave_pids[0]
+        return self._master_pid, self._slave_pid
 
     def _detect_contact(self, t_s: float, x_slave: float, slave_wrench: Wrench, heart_m: float) -> None:
         """Contact detection on the switched axis: by penetration past the heart, or by tissue force."""
@@ -127,6 +129,22 @@ class Controller:
             switched.update_ramp(heart_m - x_slave)
 
         contact = 1.0 if switched.in_contact else 0.0
+        # The loop below for one axis on one-axis robots, without the effort lists and the plan's tuples:
+        # compiled, the loop costs 2.8k more instructions a cycle (callgrind), about 6% of the cycle.
+        if self._single_axis:
+            i_w = self._switched_wrench_index
+            f_h = master_wrench[i_w]
+            f_e = -slave_wrench[i_w]
+            xr_m, xr_s = switched.step(f_h, f_e)  # (does not change the contact state or the blend)
+            x_m = positions_m[0]
+            e_m = xr_m - x_m
+            e_s = xr_s - x_slave
+            u_m = self._master_pid.step(e_m)
+            u_s = self._slave_pid.step(e_s)
+            # the row in one list display: no tuple to build and extend the list with
+            self.last_row = [t_s, contact, switched.blend_weight, heart_m, x_m, xr_m, e_m, velocities_m[0], u_m,
+                             x_slave, xr_s, e_s, velocities_s[0], u_s, f_h, f_e]
+            return _new_tuple(RobotCommand, (t_s, (u_m,))), _new_tuple(RobotCommand, (t_s, (u_s,)))
         row: list[float] = [t_s, contact, switched.blend_weight, heart_m]
         master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
         for channel, i_m, i_s, i_w, pid_m, pid_s in self._plan:
