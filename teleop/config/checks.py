@@ -1,0 +1,150 @@
+"""Checks across the sections of a configuration, after each section validated on its own:
+roles name devices of the right kind, buses exist and carry what they must, faults name devices
+that can have them, the retreat clears the heart, the buses are not overloaded."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel
+
+from drivers.can.bus import BusConfig
+from drivers.can.busload import BusLoad, bus_loads
+from drivers.can.link import CanDeviceConfig
+from drivers.errors import BackendNotFoundError
+from drivers.registry import get_backend
+from teleop.config.issues import ConfigIssue
+from teleop.config.schema import BackendSection, RunConfig
+
+#: a bus above this worst-case utilization validates with a warning; above 1.0 it is refused
+BUS_LOAD_WARNING = 0.70
+
+
+def bus_of(device_config: BaseModel, buses: dict[str, BusConfig]) -> BusConfig | None:
+    """The bus a device is on (its own, or the named one), or None for a device not on a CAN bus."""
+    bus = getattr(device_config, "bus", None) if isinstance(device_config, CanDeviceConfig) else None
+    if isinstance(bus, str):
+        return buses.get(bus)
+    return bus
+
+
+def is_virtual(bus: BusConfig | None) -> bool:
+    """A python-can virtual bus: only simulated nodes in this process can answer on it."""
+    return bus is not None and bus.interface == "virtual"
+
+
+def check_simulated(dev_name: str, section: BackendSection) -> list[ConfigIssue]:
+    path = f"devices.{dev_name}.simulated"
+    assert section.simulated is not None
+    if section.simulated.simulated is not None:
+        return [ConfigIssue(f"{path}.simulated", "a simulated device stands for itself: no simulated: inside simulated:")]
+    try:
+        wanted, actual = get_backend(section.backend).interface, get_backend(section.simulated.backend).interface
+    except BackendNotFoundError:
+        return []  # already reported at .backend
+    if wanted != actual:
+        return [ConfigIssue(f"{path}.backend", f"is a {actual}; it stands for device {dev_name!r}, a {wanted}")]
+    return []
+
+
+def check_buses(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+    issues = []
+    for dev_name, config in devices.items():
+        if not isinstance(config, CanDeviceConfig):
+            continue
+        if isinstance(config.bus, str) and config.bus not in run.buses:
+            declared = ", ".join(run.buses) or "none"
+            issues.append(ConfigIssue(f"devices.{dev_name}.bus", f"names bus {config.bus!r}, which is not under buses: ({declared})"))
+            continue
+        bus = bus_of(config, run.buses)
+        if is_virtual(bus) and run.devices[dev_name].simulated is None:
+            issues.append(ConfigIssue(
+                f"devices.{dev_name}", "is on a virtual bus, where only a simulated node can answer it: add a simulated: "
+                                       "section (the simulated device the node runs)"))
+    return issues
+
+
+def check_faults(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+    """A fault must name a device that can have it: frame and node faults a device behind a
+    simulated node (on a virtual bus), sensor faults a simulated force sensor."""
+    issues = []
+    for i, fault in enumerate(run.faults):
+        path = f"faults.{i}.device"
+        section = run.devices.get(fault.device)
+        if section is None:
+            issues.append(ConfigIssue(path, f"names device {fault.device!r}, which is not under devices: ({', '.join(run.devices)})"))
+            continue
+        config = devices.get(fault.device)
+        bus = bus_of(config, run.buses) if config is not None else None
+        on_virtual_bus = is_virtual(bus)
+        if fault.scope in ("frame", "node") and not on_virtual_bus:
+            issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated CAN node: {fault.device!r} is not "
+                                            "on a virtual bus"))
+        if fault.scope == "sensor":
+            simulated = section.simulated if bus is not None else section
+            try:
+                interface = get_backend(simulated.backend).interface if simulated is not None else None
+            except BackendNotFoundError:
+                continue
+            if simulated is None or interface != "ForceSensor" or not simulated.backend.startswith("sim."):
+                issues.append(ConfigIssue(path, f"a {fault.kind!r} fault acts on a simulated force sensor (sim.*): "
+                                                f"{fault.device!r} is not one"))
+    return issues
+
+
+def check_retreat(run: RunConfig, world: BaseModel | None) -> list[ConfigIssue]:
+    """A retreat must outrun the heart: back the slave away by more than the surface can travel
+    (known when the world simulates the heart)."""
+    travel = getattr(getattr(world, "heart", None), "peak_to_peak_bound_m", None)
+    distance = run.safety.retreat_distance_m
+    if not run.safety.enabled or travel is None or distance > travel:
+        return []
+    return [ConfigIssue("safety.retreat_distance_m", f"{distance:g} m does not clear the heart, whose surface travels up to "
+                                                     f"{travel:g} m: a retreat must back away farther than that")]
+
+
+def run_bus_loads(run: RunConfig, devices: dict[str, BaseModel]) -> dict[str, BusLoad]:
+    on_bus = {name: config for name, config in devices.items() if isinstance(config, CanDeviceConfig)}
+    if not on_bus:
+        return {}
+    used = {config.bus for config in on_bus.values() if isinstance(config.bus, str)}
+    return bus_loads(on_bus, {name: bus for name, bus in run.buses.items() if name in used}, run.controller.rate_hz)
+
+
+def check_bus_loads(loads: dict[str, BusLoad], declared: set[str], warnings: list[str]) -> list[ConfigIssue]:
+    issues = []
+    for bus_name, load in loads.items():
+        path = f"buses.{bus_name}" if bus_name in declared else f"devices.{bus_name}"  # else a device's own bus
+        summary = (f"worst-case utilization {100 * load.utilization:.1f}% ({load.frames_per_s:g} frames/s, "
+                   f"{load.bits_per_s / 1e6:.3g} Mbit/s); `teleop bus-load` prints it per frame")
+        if load.utilization > 1.0:
+            issues.append(ConfigIssue(path, f"is overloaded: {summary}. Lower controller.rate_hz, raise the "
+                                                           "bit rates, use CAN FD or spread the devices over more buses"))
+        elif load.utilization > BUS_LOAD_WARNING:
+            warnings.append(f"{path}: {summary}, above {100 * BUS_LOAD_WARNING:.0f}%: little room for "
+                            "retransmissions and other traffic")
+    return issues
+
+
+def check_roles(run: RunConfig) -> list[ConfigIssue]:
+    issues = []
+    wanted = {
+        "master_robot": "Robot",
+        "slave_robot": "Robot",
+        "master_sensor": "ForceSensor",
+        "slave_sensor": "ForceSensor",
+        "heart_tracker": "MotionTracker",
+    }
+    for role, interface in wanted.items():
+        device = getattr(run.controller.roles, role)
+        if device is None:
+            continue
+        path = f"controller.roles.{role}"
+        if device not in run.devices:
+            issues.append(ConfigIssue(path, f"names device {device!r}, which is not under devices: ({', '.join(run.devices)})"))
+            continue
+        try:
+            actual = get_backend(run.devices[device].backend).interface
+        except BackendNotFoundError:
+            continue  # already reported at devices.<name>.backend
+        if actual != interface:
+            issues.append(ConfigIssue(path, f"device {device!r} is a {actual}, this role needs a {interface}"))
+    return issues

@@ -1,0 +1,188 @@
+"""Loading a run configuration: the file (``extends:`` bases merged in), ``--set`` overrides,
+``--backend sim``, then validation in two passes.
+
+The first pass validates the file's own structure (``RunConfig``); the second each device and world
+section against its backend's ``Config`` model from the registry, so one line (``backend:``) swaps a
+simulated device for another backend. Then the checks across sections (``teleop.config.checks``).
+Every problem becomes one ``ConfigIssue``; ``ConfigError`` carries them all.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from drivers.can.busload import BusLoad
+from drivers.errors import BackendNotFoundError
+from drivers.registry import get_backend
+from teleop.config import checks
+from teleop.config.checks import bus_of, is_virtual
+from teleop.config.issues import ConfigError, ConfigIssue, issues_from
+from teleop.config.schema import BackendSection, RunConfig
+
+
+@dataclass(frozen=True)
+class LoadedConfig:
+    """A validated run configuration, with every backend section parsed by its backend's model."""
+
+    run: RunConfig
+    world: BaseModel | None
+    devices: dict[str, BaseModel]
+    raw: dict[str, Any]  # the resolved mapping (after --set), as saved next to a run's results
+    #: each device's ``simulated:`` section, parsed by its backend's model
+    simulated: dict[str, BaseModel] = field(default_factory=dict)
+    #: worst-case utilization of each CAN bus at the control rate (``drivers.can.busload``)
+    bus_loads: dict[str, BusLoad] = field(default_factory=dict)
+    #: what is valid but worth a look (a bus loaded above ``BUS_LOAD_WARNING``)
+    warnings: tuple[str, ...] = ()
+
+    def on_virtual_bus(self, device: str) -> bool:
+        """Whether ``device`` talks over a python-can virtual bus (so a simulated node must answer it)."""
+        return is_virtual(bus_of(self.devices[device], self.run.buses))
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``dotted.path=value`` overrides (values parsed as YAML) to a copy of ``raw``."""
+    out = copy.deepcopy(raw)
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        if not sep or not path:
+            raise ConfigError([ConfigIssue(item, "an override must look like dotted.path=value")], "--set")
+        keys = path.split(".")
+        node: Any = out
+        for key in keys[:-1]:
+            if not isinstance(node, dict):
+                raise ConfigError([ConfigIssue(path, f"{key!r} is inside a value that is not a mapping")], "--set")
+            node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            raise ConfigError([ConfigIssue(path, "the parent of this key is not a mapping")], "--set")
+        node[keys[-1]] = yaml.safe_load(text)
+    return out
+
+
+def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None = None, *,
+                simulate: bool = False) -> LoadedConfig:
+    """Read, override and validate a run configuration; raise ``ConfigError`` listing every issue.
+
+    ``simulate``: after the overrides, put every device on its ``simulated:`` backend (``as_simulation``).
+    """
+    name = str(source) if not isinstance(source, dict) else "configuration"
+    if isinstance(source, dict):
+        raw = source
+    else:
+        try:
+            raw = yaml.safe_load(Path(source).read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError([ConfigIssue("<file>", str(exc))], name) from None
+    if not isinstance(raw, dict):
+        raise ConfigError([ConfigIssue("<root>", "the file must hold a mapping")], name)
+    if "extends" in raw:
+        raw = _extend(raw, Path(source).parent if not isinstance(source, dict) else Path.cwd(), name)
+    raw = apply_overrides(raw, overrides or [])
+    if simulate:
+        raw = as_simulation(raw)
+    try:
+        run = RunConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(issues_from(exc), name) from None
+
+    issues: list[ConfigIssue] = []
+    world = _validate_section("world", run.world, issues) if run.world else None
+    devices, simulated = {}, {}
+    for dev_name, section in run.devices.items():
+        parsed = _validate_section(f"devices.{dev_name}", section, issues)
+        if parsed is not None:
+            devices[dev_name] = parsed
+        if section.simulated is not None:
+            parsed_sim = _validate_section(f"devices.{dev_name}.simulated", section.simulated, issues)
+            if parsed_sim is not None:
+                simulated[dev_name] = parsed_sim
+            issues += checks.check_simulated(dev_name, section)
+    issues += checks.check_roles(run)
+    issues += checks.check_buses(run, devices)
+    issues += checks.check_faults(run, devices)
+    loads: dict[str, BusLoad] = {}
+    warnings: list[str] = []
+    if not issues:
+        from teleop.stability import (
+            check_rates,  # late import: stability needs the parsed devices
+        )
+
+        issues += check_rates(run, world, devices, simulated)
+        issues += checks.check_retreat(run, world)
+        loads = checks.run_bus_loads(run, devices)
+        issues += checks.check_bus_loads(loads, set(run.buses), warnings)
+    if issues:
+        raise ConfigError(issues, name, loads)
+    return LoadedConfig(run, world, devices, raw, simulated, loads, tuple(warnings))
+
+
+def _extend(raw: dict[str, Any], directory: Path, name: str, depth: int = 0) -> dict[str, Any]:
+    """``extends: BASE.yaml`` (relative to the file): the base, with this file's keys merged over it.
+
+    Mappings merge key by key, recursively; anything else (a list, a value) replaces the base's.
+    """
+    base_name = raw.get("extends")
+    if not isinstance(base_name, str) or depth > 8:
+        raise ConfigError([ConfigIssue("extends", "must name one base file (and bases may nest 8 deep at most)")], name)
+    base_path = directory / base_name
+    try:
+        base = yaml.safe_load(base_path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError([ConfigIssue("extends", f"cannot read {base_path}: {exc}")], name) from None
+    if not isinstance(base, dict):
+        raise ConfigError([ConfigIssue("extends", f"{base_path} must hold a mapping")], name)
+    if "extends" in base:
+        base = _extend(base, base_path.parent, name, depth + 1)
+    own = {k: v for k, v in raw.items() if k != "extends"}
+    return _merge(base, own)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else copy.deepcopy(value)
+    return out
+
+
+def as_simulation(raw: dict[str, Any]) -> dict[str, Any]:
+    """``raw`` with every device on its ``simulated:`` backend and no buses (``teleop run --backend sim``).
+
+    Same device parameters, same controller; only the transport goes. A device on a bus without a
+    ``simulated:`` section cannot be replaced, and is reported as a ``ConfigError``.
+    """
+    out = copy.deepcopy(raw)
+    issues = []
+    devices = out.get("devices")
+    if isinstance(devices, dict):
+        for name, section in devices.items():
+            if not isinstance(section, dict):
+                continue
+            if isinstance(section.get("simulated"), dict):
+                devices[name] = section["simulated"]
+            elif "bus" in section:
+                issues.append(ConfigIssue(f"devices.{name}", "is on a bus and has no simulated: section, so --backend sim "
+                                                             "cannot replace it"))
+    if issues:
+        raise ConfigError(issues, "--backend sim")
+    out.pop("buses", None)
+    return out
+
+
+def _validate_section(path: str, section: BackendSection, issues: list[ConfigIssue]) -> BaseModel | None:
+    try:
+        spec = get_backend(section.backend)
+        model = spec.config_model
+    except BackendNotFoundError as exc:
+        issues.append(ConfigIssue(f"{path}.backend", str(exc)))
+        return None
+    try:
+        return model.model_validate(section.params())
+    except ValidationError as exc:
+        issues.extend(issues_from(exc, tuple(path.split("."))))
+        return None

@@ -1,0 +1,211 @@
+"""The run configuration's schema: what a YAML file may say, as pydantic models.
+
+``RunConfig`` is the file's own structure; device and world sections are ``{backend: NAME, ...}``
+(``BackendSection``) here, and their backends' own ``Config`` models check the rest
+(``teleop.config.loading``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.can.bus import BusConfig
+from drivers.faults import FaultSpec
+from teleop.impedance import Impedance, derive
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ImpedanceSpec(Strict):
+    """Table 1: a reference model by stiffness, natural frequency and damping ratio."""
+
+    stiffness_n_per_m: float = Field(gt=0.0)
+    natural_frequency_rad_s: float = Field(gt=0.0)
+    damping_ratio: float = Field(gt=0.0, le=5.0)
+
+    def impedance(self) -> Impedance:
+        return derive(self.stiffness_n_per_m, self.natural_frequency_rad_s, self.damping_ratio)
+
+
+class PIDSpec(Strict):
+    kp: float = Field(ge=0.0)
+    ki: float = Field(ge=0.0)
+    kd: float = Field(ge=0.0)
+    output_limit: float = Field(gt=0.0, description="effort limit, in the robot's effort unit")
+    integral_limit: float | None = Field(None, gt=0.0)
+
+
+class RoleSpec(Strict):
+    no_contact: ImpedanceSpec
+    contact: ImpedanceSpec
+    pid: PIDSpec
+
+
+class ContactDetectionSpec(Strict):
+    method: Literal["position", "force"]
+    enter_threshold: float = Field(description="m of penetration (position) or N of tissue force (force)")
+    exit_threshold: float
+    enter_debounce_s: float = Field(0.0, ge=0.0, description="the signal must stay past enter_threshold this long")
+    exit_debounce_s: float = Field(0.02, ge=0.0, description="the signal must stay below exit_threshold this long")
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> ContactDetectionSpec:
+        if self.exit_threshold > self.enter_threshold:
+            raise ValueError(
+                f"exit_threshold ({self.exit_threshold}) must not exceed enter_threshold ({self.enter_threshold})"
+            )
+        return self
+
+
+class RampSpec(Strict):
+    """The paper's continuous impedance increase near the heart (option)."""
+
+    distance_m: float = Field(gt=0.0, description="start raising the impedances when the slave is this close")
+    time_s: float = Field(gt=0.0, description="time to go from the no-contact to the contact impedance")
+
+
+class ForceReflectionSpec(Strict):
+    """The baseline without motion compensation (``scheme: direct_force_reflection``)."""
+
+    master: ImpedanceSpec | None = Field(
+        None, description="the admittance the master renders to the operator; null: master.no_contact")
+
+
+class Roles(Strict):
+    master_robot: str
+    master_sensor: str
+    slave_robot: str
+    slave_sensor: str
+    heart_tracker: str | None = None
+
+
+class ControllerConfig(Strict):
+    rate_hz: float = Field(gt=0.0)
+    force_scale: float = Field(gt=0.0, description="k_f")
+    scheme: Literal["switched_impedance", "direct_force_reflection"] = Field(
+        "switched_impedance", description="the paper's scheme, or the baseline it is compared with (teleop.force_reflection)")
+    force_reflection: ForceReflectionSpec = Field(default_factory=ForceReflectionSpec)
+    axis: str = Field("x", pattern="^[xyz]$", description="the axis the heart moves along: switched impedance")
+    follow_axes: list[str] = Field(default_factory=list, description="other axes: slave follows master")
+    roles: Roles
+    master: RoleSpec
+    slave: RoleSpec
+    contact_detection: ContactDetectionSpec
+    ramp: RampSpec | None = None
+    tare_sensors: bool = True
+
+    @model_validator(mode="after")
+    def _axes(self) -> ControllerConfig:
+        if self.axis in self.follow_axes:
+            raise ValueError(f"follow_axes must not contain the switched axis {self.axis!r}")
+        if self.scheme == "direct_force_reflection" and self.ramp is not None:
+            raise ValueError("ramp: the impedance ramp belongs to the switched-impedance scheme; "
+                             "remove it for scheme 'direct_force_reflection'")
+        if self.contact_detection.method == "position" and self.roles.heart_tracker is None:
+            raise ValueError("contact_detection.method 'position' needs roles.heart_tracker")
+        return self
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+class SafetyConfig(Strict):
+    """The safety supervisor (``teleop.safety``): limits, detection thresholds, the safe reaction."""
+
+    enabled: bool = True
+    check_rate_hz: float = Field(
+        1000.0, gt=0.0, description="the full checks run at this rate at most; what the controller uses is checked for "
+                                    "NaN every cycle, and the limits on references and forces hold every cycle")
+    force_limit_n: float | None = Field(
+        5.5, gt=0.0, description="cap on the force commanded into the tissue, k_f f_h (scenario 1: tissue damage above 5.5 N)")
+    tissue_force_limit_n: float = Field(5.5, gt=0.0, description="a measured tissue force f_e above this is a fault")
+    slave_workspace_m: tuple[float, float] | None = Field(
+        None, description="allowed slave positions along the switched axis; null: the slave robot's position limits")
+    max_reference_velocity_m_s: float = Field(0.5, gt=0.0)
+    max_reference_acceleration_m_s2: float = Field(
+        2000.0, gt=0.0, description="the light contact model reacts hard to force noise: the paper scenarios peak near 400 m/s^2")
+    max_effort_saturated_s: float = Field(0.05, gt=0.0, description="a PID at its output limit this long is a fault")
+    staleness_limit_s: float = Field(0.005, gt=0.0, description="a reading older than this is a fault (the watchdog)")
+    stuck_window_s: float | None = Field(
+        0.05, gt=0.0, description="a force reading bit-identical this long while it must change (slave in contact with "
+                                  "the beating heart, master handle moving) is a stuck sensor; null: off")
+    stuck_min_speed_m_s: float = Field(0.002, ge=0.0, description="the master handle speed above which its force must change")
+    max_force_step_n: float | None = Field(
+        1.0, gt=0.0, description="a force reading that jumps more than this from one cycle to the next is a sensor fault "
+                                 "(a lost tare, a glitch): the tissue and the hand cannot move that fast; null: off")
+    lost_frames_limit: int = Field(3, ge=0, description="more CAN frames lost or repeated than this within lost_frames_window_s is a fault")
+    lost_frames_window_s: float = Field(0.1, gt=0.0)
+    node_silent_s: float = Field(0.3, gt=0.0, description="a CAN node whose heartbeat has not come for this long is silent")
+    retreat_distance_m: float = Field(
+        0.015, gt=0.0, description="how far the slave backs away from the tissue on a fault in contact: more than the "
+                                   "heart's peak-to-peak motion, so the heart cannot reach the tool")
+    retreat_time_s: float = Field(0.3, gt=0.0, description="duration of the (minimum-jerk) retreat")
+
+    @model_validator(mode="after")
+    def _workspace(self) -> SafetyConfig:
+        if self.slave_workspace_m is not None and not self.slave_workspace_m[0] < self.slave_workspace_m[1]:
+            raise ValueError(f"slave_workspace_m must be (min, max) with min < max, got {self.slave_workspace_m}")
+        return self
+
+
+class TelemetryConfig(Strict):
+    enabled: bool = True
+    decimation: int = Field(1, ge=1, description="record every Nth control cycle")
+    block_rows: int = Field(4096, ge=16, description="rows per written block: a crash loses at most one block")
+
+
+class StudySpec(Strict):
+    """``teleop study``: the paired conditions and how a drawing trial is scored (``teleop.study``)."""
+
+    trials: int = Field(10, ge=2, description="trials per condition (one virtual participant per seed)")
+    conditions: dict[str, dict[str, Any]] = Field(
+        description="condition name -> {dotted.path: value} overrides of this config; exactly 'compensated' and 'baseline'")
+    min_break_s: float = Field(0.05, ge=0.0, description="a contact loss during drawing this long is a break point")
+
+    @field_validator("conditions")
+    @classmethod
+    def _two_conditions(cls, conditions: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        if set(conditions) != {"compensated", "baseline"}:
+            raise ValueError(f"must be exactly 'compensated' and 'baseline' (a paired comparison), got {sorted(conditions)}")
+        return conditions
+
+
+class BackendSection(BaseModel):
+    """``backend: NAME`` plus that backend's own keys, checked in the second pass.
+
+    A device on a CAN bus may carry ``simulated:``, the in-process simulated device it stands for
+    (a section of its own, with the same interface). On a virtual bus a simulated firmware node
+    runs that device behind the bus; ``teleop run --backend sim`` runs it instead of the bus device;
+    on a real bus it is not used otherwise.
+    """
+
+    model_config = ConfigDict(extra="allow")
+    backend: str
+    simulated: BackendSection | None = None
+
+    def params(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class RunConfig(Strict):
+    name: str
+    paper_scenario: Literal["sim_mva", "sim_stc", "exp_mva", "exp_stc"] | None = None
+    duration_s: float = Field(gt=0.0)
+    seed: int = 0
+    clock: Literal["lockstep", "wall"] = "lockstep"
+    world: BackendSection | None = None
+    #: CAN buses the devices share, by name (a device's ``bus:`` names one, or holds its own)
+    buses: dict[str, BusConfig] = Field(default_factory=dict)
+    devices: dict[str, BackendSection]
+    controller: ControllerConfig
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+    #: injected faults, for testing the safety layer on simulated devices (drivers.faults)
+    faults: list[FaultSpec] = Field(default_factory=list)
+    #: the user study's conditions and scoring (``teleop study``)
+    study: StudySpec | None = None
