@@ -21,7 +21,9 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
+
+from drivers.config import STRICT_CONFIG
 
 FRAME_FAULTS = ("drop", "delay", "corrupt", "duplicate")
 NODE_FAULTS = ("silence",)
@@ -32,10 +34,11 @@ FaultKind = Literal["drop", "delay", "corrupt", "duplicate", "silence", "freeze"
 
 
 class FaultSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     kind: FaultKind
     device: str = Field(description="the device whose node (frame and node faults) or whose readings (sensor faults) fail")
-    at_s: float = Field(ge=0.0, description="simulated time the fault starts")
+    at_s: float = Field(gt=0.0, description="simulated time the fault starts: after 0 s, when the devices are "
+                                            "brought up and tared (a fault there tests the start, not the supervisor)")
     until_s: float | None = Field(None, description="when it ends; null: never")
     probability: float = Field(1.0, gt=0.0, le=1.0, description="frame faults: the chance each frame is hit")
     delay_s: float = Field(0.002, gt=0.0, description="delay: how late the frames are sent")

@@ -57,7 +57,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import can
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from drivers import DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, RobotCommand
 from drivers.can import catalog
@@ -65,6 +65,7 @@ from drivers.can.bus import BusConfig, CanPort
 from drivers.can.e2e import CounterSource, E2EChecker, RxStatus
 from drivers.can.link import NODE_STATES
 from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSpec, Protocol, default_protocol
+from drivers.config import STRICT_CONFIG
 from drivers.device import Device
 from drivers.errors import DeviceError, MissingResourceError
 from drivers.faults import FaultSpec
@@ -457,7 +458,7 @@ class SimFirmware:
 class FirmwareNodeConfig(BaseModel):
     """One node: which simulated device it puts on which bus, at which node id."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     device: str = Field(description="a simulated device, by name, in resources['simulated_devices']")
     bus: str = Field(description="a bus, by name, in resources['bus_configs']")
     node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX)
@@ -469,7 +470,7 @@ class FirmwareNodeConfig(BaseModel):
 
 
 class SimFirmwareConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     nodes: list[FirmwareNodeConfig] = Field(min_length=1)
 
 

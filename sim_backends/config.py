@@ -14,24 +14,26 @@ from typing import Literal
 
 import numpy as np
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
+
+from drivers.config import STRICT_CONFIG
 
 
 class Harmonic(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     multiple: int = Field(ge=2, description="harmonic number k: frequency k * frequency_rad_s")
     amplitude_m: float = Field(ge=0.0)
     phase_rad: float = 0.0
 
 
 class Respiration(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     amplitude_m: float = Field(ge=0.0)
     frequency_rad_s: float = Field(gt=0.0, description="breathing, typically 12-20 per minute (1.3-2.1 rad/s)")
 
 
 class HeartConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     axis: str = Field("x", pattern="^[xyz]$", description="world axis along which the surface moves")
     offset_m: float = Field(0.010, description="surface position at its closest to the robot's start")
     amplitude_m: float = Field(0.005, ge=0.0, description="half of the peak-to-peak motion (eq. 9: 0.005)")
@@ -49,7 +51,7 @@ class HeartConfig(BaseModel):
 
 
 class TissueConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     touched_by: str = Field(description="the robot whose tool touches the tissue")
     stiffness_n_per_m: float = Field(200.0, gt=0.0, description="k_e (Table 3: 200)")
     damping_ns_per_m: float = Field(4.5, ge=0.0, description="c_e (Table 3: 4.5)")
@@ -72,7 +74,7 @@ class TissueConfig(BaseModel):
 class CosineForce(BaseModel):
     """Eq. (8): a smooth push and release over one period."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     profile: Literal["cosine"] = "cosine"
     mean_n: float = 5.0
     amplitude_n: float = 5.0
@@ -83,7 +85,7 @@ class CosineForce(BaseModel):
 
 
 class ForceSegment(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     force_n: float = Field(ge=0.0, description="the hand force the operator aims for")
     duration_s: float = Field(gt=0.0)
 
@@ -107,7 +109,7 @@ class RegulatedForce(BaseModel):
     stiffness ``k`` she feels, her force loop is slower than 1 Hz, as a person's is.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     profile: Literal["regulated"] = "regulated"
     segments: list[ForceSegment] = Field(min_length=1)
     transition_s: float = Field(1.0, ge=0.0)
@@ -141,7 +143,7 @@ class DrawTask(BaseModel):
     marker leaves no mark below it). When it is ``length_m`` long she lets go of the tissue.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     axis: str = Field("y", pattern="^[xyz]$")
     length_m: float = Field(0.03, gt=0.0, description="the line to draw on the tissue (paper: ~3 cm)")
     hand_speed_m_s: float = Field(0.0025, gt=0.0, description="her hand's speed along the line while drawing")
@@ -156,7 +158,7 @@ class OperatorVariability(BaseModel):
     """One virtual participant per seed: her parameters, scaled by ``1 + U(-f, f)`` each, drawn
     from the run's seed (the same seed gives the same person, for paired comparisons)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     force_fraction: float = Field(0.0, ge=0.0, lt=1.0, description="the target forces")
     speed_fraction: float = Field(0.0, ge=0.0, lt=1.0, description="the drawing speed")
     gain_fraction: float = Field(0.0, ge=0.0, lt=1.0, description="how hard she corrects a force error")
@@ -171,7 +173,7 @@ class OperatorVariability(BaseModel):
 
 
 class OperatorConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     holds: str = Field(description="the robot whose handle the operator holds")
     axis: str = Field("x", pattern="^[xyz]$")
     mass_kg: float = Field(3.25, gt=0.0, description="m_h (Table 3)")
@@ -191,13 +193,13 @@ class OperatorConfig(BaseModel):
 
 
 class NoiseConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     variance_n2: float = Field(0.005, ge=0.0, description="force-signal noise variance (paper: 0.005 N^2)")
     torque_variance_nm2: float = Field(1e-6, ge=0.0, description="torque-signal noise variance")
 
 
 class WorldConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     physics_rate_hz: float = Field(10000.0, gt=0.0)
     gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
     heart: HeartConfig = Field(default_factory=HeartConfig)
@@ -220,7 +222,7 @@ class WorldConfig(BaseModel):
 class SimRobotConfig(BaseModel):
     """Keys every simulated robot accepts. Subclasses add their model parameters."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     axes: list[str] = Field(description="Cartesian axes this robot simulates, a subset of its own")
     workspace_m: tuple[float, ...] = Field(description="workspace extent along each of the robot's own axes, centred on the start")
 
@@ -262,7 +264,7 @@ Six = tuple[float, float, float, float, float, float]
 
 
 class ForceSensorConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     mounted_on: str = Field(description="the robot whose tool this sensor carries")
     tool_mass_kg: float = Field(0.01, ge=0.0, description="mass beyond the sensor (tool, handle)")
     sample_rate_hz: float = Field(gt=0.0)
@@ -310,5 +312,5 @@ class ATIGammaConfig(ForceSensorConfig):
 
 
 class HeartTrackerConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     resolution_m: float = Field(1e-6, gt=0.0)

@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import can
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from drivers.can.catalog import Layout
+from drivers.config import STRICT_CONFIG
 
 RECORD_SUFFIXES = (".blf", ".asc", ".log")
 
@@ -37,7 +38,7 @@ Handler = Callable[[can.Message], None]
 class BusConfig(BaseModel):
     """One CAN bus. The first five keys are ``can.Bus``'s own."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
     interface: str = Field(description="python-can interface: virtual, socketcan, pcan, kvaser, vector, ...")
     channel: str | int = Field(description="python-can channel: a virtual bus name, can0, PCAN_USBBUS1, ...")
     bitrate: int = Field(1_000_000, gt=0, description="nominal (arbitration-phase) bit rate, bit/s")

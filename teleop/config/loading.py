@@ -18,12 +18,16 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from drivers.can.busload import BusLoad
+from drivers.config import refused_values
 from drivers.errors import BackendNotFoundError
 from drivers.registry import get_backend
 from teleop.config import checks
 from teleop.config.checks import bus_of, is_virtual
 from teleop.config.issues import ConfigError, ConfigIssue, issues_from
 from teleop.config.schema import BackendSection, RunConfig
+
+#: how many ``extends:`` bases may nest
+MAX_EXTENDS_DEPTH = 8
 
 
 @dataclass(frozen=True)
@@ -51,9 +55,9 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
     out = copy.deepcopy(raw)
     for item in overrides:
         path, sep, text = item.partition("=")
-        if not sep or not path:
-            raise ConfigError([ConfigIssue(item, "an override must look like dotted.path=value")], "--set")
         keys = path.split(".")
+        if not sep or not all(keys):
+            raise ConfigError([ConfigIssue(item, "an override must look like dotted.path=value")], "--set")
         node: Any = out
         for key in keys[:-1]:
             if not isinstance(node, dict):
@@ -61,7 +65,11 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
             node = node.setdefault(key, {})
         if not isinstance(node, dict):
             raise ConfigError([ConfigIssue(path, "the parent of this key is not a mapping")], "--set")
-        node[keys[-1]] = yaml.safe_load(text)
+        try:
+            node[keys[-1]] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError([ConfigIssue(path, f"the value {text!r} is not valid YAML ({_yaml_problem(exc)})")],
+                              "--set") from None
     return out
 
 
@@ -75,14 +83,12 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     if isinstance(source, dict):
         raw = source
     else:
-        try:
-            raw = yaml.safe_load(Path(source).read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError([ConfigIssue("<file>", str(exc))], name) from None
+        raw = read_yaml(Path(source), "<file>", name)
     if not isinstance(raw, dict):
         raise ConfigError([ConfigIssue("<root>", "the file must hold a mapping")], name)
     if "extends" in raw:
-        raw = _extend(raw, Path(source).parent if not isinstance(source, dict) else Path.cwd(), name)
+        chain = (Path(source).resolve(),) if not isinstance(source, dict) else ()
+        raw = _extend(raw, Path(source).parent if not isinstance(source, dict) else Path.cwd(), name, chain)
     raw = apply_overrides(raw, overrides or [])
     if simulate:
         raw = as_simulation(raw)
@@ -91,7 +97,7 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     except ValidationError as exc:
         raise ConfigError(issues_from(exc), name) from None
 
-    issues: list[ConfigIssue] = []
+    issues = [ConfigIssue(path, rule) for path, rule in refused_values(raw, run, "")]
     world = _validate_section("world", run.world, issues) if run.world else None
     devices, simulated = {}, {}
     for dev_name, section in run.devices.items():
@@ -106,6 +112,8 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     issues += checks.check_roles(run)
     issues += checks.check_buses(run, devices)
     issues += checks.check_faults(run, devices)
+    issues += checks.check_timing(run, world)
+    issues += checks.check_frame_ids(run, devices)
     loads: dict[str, BusLoad] = {}
     warnings: list[str] = []
     if not issues:
@@ -122,23 +130,52 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     return LoadedConfig(run, world, devices, raw, simulated, loads, tuple(warnings))
 
 
-def _extend(raw: dict[str, Any], directory: Path, name: str, depth: int = 0) -> dict[str, Any]:
+def read_yaml(path: Path, field_path: str, source: str) -> Any:
+    """The YAML document in ``path``, or a ``ConfigError`` at ``field_path`` saying why it cannot be read."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError([ConfigIssue(field_path, f"cannot read {path}: {exc.strerror or exc}")], source) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError([ConfigIssue(field_path, f"{path} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                                                   f"{exc.start}): a configuration is a YAML text file")], source) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError([ConfigIssue(field_path, f"{path} is not valid YAML ({_yaml_problem(exc)})")], source) from None
+    except RecursionError:
+        raise ConfigError([ConfigIssue(field_path, f"{path} nests too deeply to be a configuration")], source) from None
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's complaint on one line: what is wrong and where (line and column, 1-based)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    return f"{problem} at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else problem
+
+
+def _extend(raw: dict[str, Any], directory: Path, name: str, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     """``extends: BASE.yaml`` (relative to the file): the base, with this file's keys merged over it.
 
     Mappings merge key by key, recursively; anything else (a list, a value) replaces the base's.
+    ``chain``: the files extended so far, to refuse a cycle by name.
     """
     base_name = raw.get("extends")
-    if not isinstance(base_name, str) or depth > 8:
-        raise ConfigError([ConfigIssue("extends", "must name one base file (and bases may nest 8 deep at most)")], name)
+    if not isinstance(base_name, str) or not base_name:
+        raise ConfigError([ConfigIssue("extends", f"must name one base file, got {base_name!r}")], name)
     base_path = directory / base_name
-    try:
-        base = yaml.safe_load(base_path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError([ConfigIssue("extends", f"cannot read {base_path}: {exc}")], name) from None
+    if base_path.resolve() in chain:
+        cycle = " -> ".join(p.name for p in (*chain, base_path))
+        raise ConfigError([ConfigIssue("extends", f"is a cycle: {cycle}; a base must not extend what extends it")], name)
+    if len(chain) > MAX_EXTENDS_DEPTH:
+        raise ConfigError([ConfigIssue("extends", f"bases nest more than {MAX_EXTENDS_DEPTH} deep")], name)
+    base = read_yaml(base_path, "extends", name)
     if not isinstance(base, dict):
         raise ConfigError([ConfigIssue("extends", f"{base_path} must hold a mapping")], name)
     if "extends" in base:
-        base = _extend(base, base_path.parent, name, depth + 1)
+        base = _extend(base, base_path.parent, name, (*chain, base_path.resolve()))
     own = {k: v for k, v in raw.items() if k != "extends"}
     return _merge(base, own)
 
@@ -181,8 +218,12 @@ def _validate_section(path: str, section: BackendSection, issues: list[ConfigIss
     except BackendNotFoundError as exc:
         issues.append(ConfigIssue(f"{path}.backend", str(exc)))
         return None
+    params = section.params()
     try:
-        return model.model_validate(section.params())
+        parsed = model.model_validate(params)
     except ValidationError as exc:
         issues.extend(issues_from(exc, tuple(path.split("."))))
         return None
+    refused = [ConfigIssue(field, rule) for field, rule in refused_values(params, parsed, path)]
+    issues.extend(refused)
+    return None if refused else parsed

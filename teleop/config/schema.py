@@ -12,12 +12,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.can.bus import BusConfig
+from drivers.config import STRICT_CONFIG
 from drivers.faults import FaultSpec
 from teleop.impedance import Impedance, derive
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT_CONFIG
 
 
 class ImpedanceSpec(Strict):
@@ -184,7 +185,7 @@ class BackendSection(BaseModel):
     on a real bus it is not used otherwise.
     """
 
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
     backend: str
     simulated: BackendSection | None = None
 
@@ -196,7 +197,7 @@ class RunConfig(Strict):
     name: str
     paper_scenario: Literal["sim_mva", "sim_stc", "exp_mva", "exp_stc"] | None = None
     duration_s: float = Field(gt=0.0)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="the random generators' seed (numpy takes 0 to 2^32 - 1)")
     clock: Literal["lockstep", "wall"] = "lockstep"
     world: BackendSection | None = None
     #: CAN buses the devices share, by name (a device's ``bus:`` names one, or holds its own)
