@@ -7,8 +7,9 @@ from __future__ import annotations
 from pydantic import BaseModel
 
 from drivers.can.bus import BusConfig
-from drivers.can.busload import BusLoad, bus_loads
+from drivers.can.busload import BusLoad, bus_loads, device_frames, sync_frames
 from drivers.can.link import CanDeviceConfig
+from drivers.can.protocol import default_protocol
 from drivers.errors import BackendNotFoundError
 from drivers.registry import get_backend
 from teleop.config.issues import ConfigIssue
@@ -16,6 +17,34 @@ from teleop.config.schema import BackendSection, RunConfig
 
 #: a bus above this worst-case utilization validates with a warning; above 1.0 it is refused
 BUS_LOAD_WARNING = 0.70
+#: the control rates a loop of this project can run at (the paper's simulation: 10 kHz)
+CONTROL_RATE_RANGE_HZ = (10.0, 100_000.0)
+#: the fastest simulated physics (the paper's simulation: 10 kHz)
+MAX_PHYSICS_RATE_HZ = 1_000_000.0
+#: the longest run (11.6 days: longer than any session at a robot)
+MAX_DURATION_S = 1e6
+
+
+def check_timing(run: RunConfig, world: BaseModel | None) -> list[ConfigIssue]:
+    """Rates and durations a loop can run: a control rate within ``CONTROL_RATE_RANGE_HZ``, at least
+    one control cycle, a physics rate no faster than ``MAX_PHYSICS_RATE_HZ``."""
+    issues = []
+    rate = run.controller.rate_hz
+    low, high = CONTROL_RATE_RANGE_HZ
+    if not low <= rate <= high:
+        issues.append(ConfigIssue("controller.rate_hz", f"{rate:g} Hz is outside the control rates this loop runs at "
+                                                        f"({low:g} Hz to {high:g} Hz)"))
+    elif run.duration_s * rate < 1.0:
+        issues.append(ConfigIssue("duration_s", f"{run.duration_s:g} s is shorter than one control cycle "
+                                                f"({1 / rate:g} s at {rate:g} Hz)"))
+    if run.duration_s > MAX_DURATION_S:
+        issues.append(ConfigIssue("duration_s", f"{run.duration_s:g} s is longer than the longest run, "
+                                                f"{MAX_DURATION_S:g} s"))
+    physics = getattr(world, "physics_rate_hz", None)
+    if isinstance(physics, float) and physics > MAX_PHYSICS_RATE_HZ:
+        issues.append(ConfigIssue("world.physics_rate_hz", f"{physics:g} Hz is faster than the fastest simulated "
+                                                           f"physics, {MAX_PHYSICS_RATE_HZ:g} Hz"))
+    return issues
 
 
 def bus_of(device_config: BaseModel, buses: dict[str, BusConfig]) -> BusConfig | None:
@@ -99,6 +128,39 @@ def check_retreat(run: RunConfig, world: BaseModel | None) -> list[ConfigIssue]:
         return []
     return [ConfigIssue("safety.retreat_distance_m", f"{distance:g} m does not clear the heart, whose surface travels up to "
                                                      f"{travel:g} m: a retreat must back away farther than that")]
+
+
+def check_frame_ids(run: RunConfig, devices: dict[str, BaseModel]) -> list[ConfigIssue]:
+    """No two frames on one bus share an id: two devices at the same node id (or node ids whose
+    frames overlap) would each take the other's frames for their own."""
+    protocol = default_protocol()
+    by_bus: dict[tuple[str, str], tuple[str, dict[int, tuple[str, str]]]] = {}
+    for name, bus in run.buses.items():
+        by_bus.setdefault(bus.key, (f"buses.{name}", {}))
+    issues = []
+    reported: set[tuple[str, str]] = set()
+    for dev_name, config in devices.items():
+        if not isinstance(config, CanDeviceConfig):
+            continue
+        on = bus_of(config, run.buses)
+        if on is None:
+            continue  # an undeclared bus: reported by check_buses
+        bus_name, used = by_bus.setdefault(on.key, (f"devices.{dev_name}.bus", {}))
+        if not used:
+            for frame in sync_frames(on.frame_layout, run.controller.rate_hz):
+                used[protocol.spec(frame.name).frame_id(frame.node_id)] = ("the SYNC master", frame.name)
+        for frame in device_frames(config, on.frame_layout, run.controller.rate_hz):
+            frame_id = protocol.spec(frame.name).frame_id(frame.node_id)
+            owner = used.setdefault(frame_id, (dev_name, frame.name))
+            if owner[0] == dev_name or (dev_name, owner[0]) in reported:
+                continue
+            reported.add((dev_name, owner[0]))
+            other = owner[0] if owner[0] == "the SYNC master" else f"device {owner[0]!r}"
+            issues.append(ConfigIssue(
+                f"devices.{dev_name}.node_id",
+                f"node {config.node_id} puts frame {frame.name} on id 0x{frame_id:X}, which {other} uses for "
+                f"{owner[1]} on {bus_name}: two frames on one bus must not share an id (give each device its own node id)"))
+    return issues
 
 
 def run_bus_loads(run: RunConfig, devices: dict[str, BaseModel]) -> dict[str, BusLoad]:
