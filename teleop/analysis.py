@@ -125,14 +125,15 @@ _HEART_BAND_HZ = (0.5, 4.0)
 # --------------------------------------------------------------------------------------------
 
 
-def load_telemetry(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+def load_telemetry(path: str | os.PathLike[str], n_rows: int | None = None) -> dict[str, np.ndarray]:
     """Read a telemetry CSV file into ``{column name: float64 array}``.
 
     The first line holds the column names; every other line one recorded control cycle. Every
     column is returned as ``float64`` (``cycle`` and ``contact`` included; they are exact in
     float64). ``NaN``/``nan``, ``inf`` and empty fields are read as NaN (empty) or the IEEE value.
     Uses polars' multithreaded CSV reader (400k rows x 30 columns in well under a second); falls
-    back to numpy if polars is not installed.
+    back to numpy if polars is not installed. ``n_rows``: read only the first rows (the whole
+    ones of a truncated recording, ``teleop report --out``).
     """
     path = os.fspath(path)
     with open(path, encoding="utf-8", newline="") as fh:
@@ -145,13 +146,13 @@ def load_telemetry(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     try:
         import polars as pl
     except ImportError:  # pragma: no cover - polars is a declared dependency
-        data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=np.float64,
+        data = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=np.float64, max_rows=n_rows,
                              missing_values=("", "NaN", "nan"), filling_values=np.nan)
         data = np.atleast_2d(data) if data.size else np.empty((0, len(names)))
         return {name: np.ascontiguousarray(data[:, i]) for i, name in enumerate(names)}
     # A fixed all-Float64 schema: no type inference (a column that is empty for its first rows
     # would otherwise be inferred as text). Empty fields are nulls, which to_numpy() makes NaN.
-    frame = pl.read_csv(path, has_header=True, schema=dict.fromkeys(names, pl.Float64))
+    frame = pl.read_csv(path, has_header=True, schema=dict.fromkeys(names, pl.Float64), n_rows=n_rows)
     return {name: frame.get_column(name).to_numpy().astype(np.float64, copy=False)
             for name in names}
 

@@ -1,7 +1,8 @@
 """``teleop``: list backends, validate configurations, run the controller, report on a run, run a study.
 
-Exit status: 0 success; 2 the configuration is invalid (every issue is printed with its field
-path); 1 the run failed at run time; 3 the safety supervisor latched a fault (the run went on to
+Exit status: 0 success; 2 a user's mistake: the configuration is invalid (every issue is printed
+with its field path), an option value, a results directory or file refused (named, with the
+rule); 1 the run failed at run time (what it recorded is kept, ``stopped_by`` in metrics.json); 3 the safety supervisor latched a fault (the run went on to
 its end in the safe state; the fault is named on stderr and in metrics.json); 130 interrupted by
 SIGINT, 143 by SIGTERM (devices are shut down and the telemetry flushed first).
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,64 +22,154 @@ from teleop.native import stale_extensions, stale_message
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
-EXIT_INVALID_CONFIG = 2
+EXIT_INVALID_CONFIG = 2  # also: a results directory or file the tools refuse, a bad option value
 EXIT_SAFETY_FAULT = 3
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The CLI. A user's mistake (a configuration, an option, a results directory) is one message
+    and exit 2; a failure of the tool itself one line and exit 1, its traceback only with
+    ``TELEOP_DEBUG=1``: a traceback is no message for a person at a surgical robot."""
     parser = _parser()
     args = parser.parse_args(argv)
     stale = stale_extensions()
     if stale:
         print(f"teleop: {stale_message(stale)}", file=sys.stderr)
         return EXIT_RUNTIME
-    return int(args.handler(args))
+    from teleop.config import ConfigError
+    from teleop.results import ResultsError
+
+    try:
+        return int(args.handler(args))
+    except (ConfigError, ResultsError) as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    except KeyboardInterrupt:
+        print("teleop: interrupted", file=sys.stderr)
+        return EXIT_SIGNAL["SIGINT"]
+    except Exception as exc:
+        if os.environ.get("TELEOP_DEBUG") == "1":
+            raise
+        print(f"teleop: internal error: {type(exc).__name__}: {exc} (TELEOP_DEBUG=1 shows where)", file=sys.stderr)
+        return EXIT_RUNTIME
+
+
+def _non_negative_seed(text: str) -> int:
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= seed <= 2**32 - 1:
+        raise argparse.ArgumentTypeError(f"{seed} is outside 0..4294967295 (the random generators' seeds)")
+    return seed
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from teleop import native
+
+    try:
+        release = version("beating-heart-teleop")
+    except PackageNotFoundError:
+        release = "unknown (not installed)"
+    describe = getattr(native, "build_description", None)
+    if describe is not None:
+        build = describe()
+    else:
+        compiled, expected = native.compiled_modules()
+        build = f"compiled (mypyc, {len(compiled)} of {len(expected)} per-cycle modules)" if compiled else "interpreted"
+    return f"teleop {release}, {build}"
+
+
+def _config_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", type=Path, help="the run configuration, a YAML file (see configs/)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
+                        help="override one value of the configuration, parsed as YAML, e.g. --set "
+                             "controller.force_scale=0.8 (repeatable; a misspelt path is refused by name)")
+
+
+def _force_option(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--force", action="store_true",
+                        help=f"replace the previous {what} in the results directory (its files are deleted "
+                             f"first); without it a directory that holds results is refused")
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="teleop", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="teleop", description="List backends, validate configurations, run the controller, report on a run, "
+                                   "run the user study.")
+    parser.add_argument("--version", action="version", version=_version(),
+                        help="print the version and which build (compiled or interpreted) is installed")
     sub = parser.add_subparsers(required=True, metavar="COMMAND")
 
-    p = sub.add_parser("devices", help="list every registered backend and the interface it implements")
+    p = sub.add_parser("devices", help="list every registered backend and the interface it implements",
+                       description="List every registered backend and the interface it implements.")
     p.set_defaults(handler=cmd_devices)
 
-    p = sub.add_parser("validate", help="check a configuration; exit 2 with every issue if it is invalid")
-    p.add_argument("config", type=Path)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    p = sub.add_parser("validate", help="check a configuration; exit 2 with every issue if it is invalid",
+                       description="Check a configuration without running it (no hardware is opened); exit 2 "
+                                   "with every issue, each naming its field and the rule, if it is invalid.")
+    _config_argument(p)
     _backend_option(p)
     p.set_defaults(handler=cmd_validate)
 
-    p = sub.add_parser("bus-load", help="worst-case utilization of every CAN bus of a configuration, per frame")
-    p.add_argument("config", type=Path)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    p = sub.add_parser("bus-load", help="worst-case utilization of every CAN bus of a configuration, per frame",
+                       description="Worst-case utilization of every CAN bus of a configuration, per frame.")
+    _config_argument(p)
     p.set_defaults(handler=cmd_bus_load)
 
-    p = sub.add_parser("run", help="run the controller with the configured devices")
-    p.add_argument("config", type=Path)
-    p.add_argument("--out", type=Path, default=None, help="results directory (default runs/NAME)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
-                   help="override a value, e.g. --set controller.force_scale=0.8 (repeatable)")
-    p.add_argument("--seed", type=int, default=None)
+    p = sub.add_parser("run", help="run the controller with the configured devices",
+                       description="Run the controller with the configured devices; write telemetry, metrics "
+                                   "and plots to the results directory.")
+    _config_argument(p)
+    p.add_argument("--out", type=Path, default=None,
+                   help="results directory (default runs/NAME, runs/NAME_sim with --backend sim); it must be "
+                        "empty or new, unless --force")
+    _force_option(p, "run")
+    p.add_argument("--seed", type=_non_negative_seed, default=None,
+                   help="the random generators' seed, 0..4294967295 (default: the configuration's seed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="do not write positions.png and forces.png")
     _backend_option(p)
     p.set_defaults(handler=cmd_run)
 
-    p = sub.add_parser("report", help="recompute the metrics and plots of a recorded run")
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--no-plots", action="store_true")
+    p = sub.add_parser("report", help="recompute the metrics and plots of a recorded run",
+                       description="Recompute the metrics and plots of a recorded run, in place, or into --out. "
+                                   "A truncated recording is refused in place (its fragment's metrics would "
+                                   "replace the run's), and reported into --out.")
+    p.add_argument("run_dir", type=Path, help="a run's results directory (it holds config.resolved.yaml)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="write metrics.json and the plots here instead of into the run's directory")
+    _force_option(p, "report")
+    p.add_argument("--no-plots", action="store_true", help="do not write positions.png and forces.png")
     p.set_defaults(handler=cmd_report)
 
-    p = sub.add_parser("study", help="the user study: paired drawing trials with and without motion compensation")
-    p.add_argument("config", type=Path)
-    p.add_argument("--trials", type=int, default=None, help="trials per condition (default: the config's study.trials)")
-    p.add_argument("--out", type=Path, default=None, help="results directory (default runs/NAME_study)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
-    p.add_argument("--jobs", type=int, default=None, help="trials run at once, one process each (default: CPUs)")
+    p = sub.add_parser("study", help="the user study: paired drawing trials with and without motion compensation",
+                       description="The user study (Sec. 5.2): paired drawing trials with and without motion "
+                                   "compensation; Tables 6 and 7 and Figs. 10 and 11.")
+    _config_argument(p)
+    p.add_argument("--trials", type=_positive_int, default=None,
+                   help="trials per condition, at least 2 (default: the configuration's study.trials)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="results directory (default runs/NAME_study); it must be empty or new, unless --force")
+    _force_option(p, "study")
+    p.add_argument("--jobs", type=_positive_int, default=None,
+                   help="trials run at once, one process each (default: one per CPU)")
     p.add_argument("--keep-telemetry", action="store_true",
                    help="keep every trial's telemetry (default: the first seed's pair only, for the figures)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _backend_option(p)
     p.set_defaults(handler=cmd_study)
     return parser
@@ -99,22 +191,26 @@ def _backend_option(parser: argparse.ArgumentParser) -> None:
 
 
 def _load(config: Path, overrides: list[str], simulate: bool = False) -> Any:
-    from teleop.config import ConfigError, load_config
+    """The validated configuration (a ``ConfigError`` goes to ``main``: exit 2); its warnings printed."""
+    from teleop.config import load_config
 
-    try:
-        loaded = load_config(config, overrides, simulate=simulate)
-    except ConfigError as exc:
-        print(str(exc), file=sys.stderr)
-        return None
+    loaded = load_config(config, overrides, simulate=simulate)
     for warning in loaded.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     return loaded
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    from teleop.service import Service
+
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
-    if loaded is None:
-        return EXIT_INVALID_CONFIG
+    # The backends' constructors are the last judges of their sections; no bus but the in-process
+    # virtual ones is opened, so a hardware configuration validates without its hardware.
+    service = Service(loaded, source=str(args.config))
+    try:
+        service.build(open_buses=False)
+    finally:
+        service.shutdown()
     run = loaded.run
     print(f"{args.config}: valid ({run.name}: {len(run.devices)} devices, {run.controller.rate_hz:g} Hz, {run.duration_s:g} s)")
     for name, load in loaded.bus_loads.items():
@@ -132,8 +228,7 @@ def cmd_bus_load(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         loads, problems = exc.bus_loads, exc
     if problems is not None and not loads:
-        print(str(problems), file=sys.stderr)
-        return EXIT_INVALID_CONFIG
+        raise problems
     if not loads:
         print(f"{args.config}: no device is on a CAN bus")
     for load in loads.values():
@@ -141,31 +236,37 @@ def cmd_bus_load(args: argparse.Namespace) -> int:
     if loads:
         print("(worst-case bit stuffing; drivers/can/busload.py gives the frame-length formulas)")
     if problems is not None:
-        print(str(problems), file=sys.stderr)
-        return EXIT_INVALID_CONFIG
+        raise problems
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    loaded = _load(args.config, overrides, simulate=args.backend == "sim")
-    if loaded is None:
-        return EXIT_INVALID_CONFIG
+    from teleop import results
     from teleop.service import Service
 
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    loaded = _load(args.config, overrides, simulate=args.backend == "sim")
     run = loaded.run
     out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.resolved.yaml").write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
-    service = Service(loaded, output_dir=out)
-    progress = None if args.no_progress else _progress_bar(run.name)
+    results.prepare_output_dir(out, option="--out", force=args.force, marker=results.RUN_MARKER, what="run")
+    service = Service(loaded, output_dir=out, source=str(args.config))
     try:
         service.build()
+        _check_telemetry_space(service, out)
+    except BaseException:
+        service.shutdown()
+        raise
+    # written first: it marks the directory as a run's (``--force`` replaces only such a directory)
+    (out / results.RUN_MARKER).write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
+    _warn_if_fallback_build()
+    progress = None if args.no_progress else _progress_bar(run.name)
+    failure: str | None = None
+    try:
         service.start()
-        result = service.run(out / "telemetry.csv", progress)
-    except Exception as exc:
-        print(f"run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_RUNTIME
+        service.run(out / "telemetry.csv", progress)
+    except Exception as exc:  # noqa: BLE001 - the run's record is still written below; nothing recorded is lost
+        failure = f"{type(exc).__name__}: {exc}"
+        print(f"run failed: {failure}", file=sys.stderr)
     finally:
         _write_health(service, out / "health.json")
         try:
@@ -174,9 +275,18 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"shutdown incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
+    result = service.result
+    if result is None:  # start() failed: no cycle ran, nothing was recorded
+        return EXIT_RUNTIME
     _write_safety(result, loaded, out / "safety.json")
-    metrics = _report(out, loaded.raw, result.wall_s, plots=not args.no_plots)
+    # what only the run itself knows, kept beside its telemetry for `teleop report`
+    record = {"stopped_by": failure if failure is not None else result.stopped_by,
+              "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s}
+    (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
+    metrics = _report(out, out / "telemetry.csv", loaded, record, plots=not args.no_plots)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
+    if failure is not None:
+        return EXIT_RUNTIME
     if result.stopped_by is not None:
         print(f"stopped early by {result.stopped_by}", file=sys.stderr)
         return EXIT_SIGNAL.get(result.stopped_by, EXIT_RUNTIME)
@@ -186,6 +296,30 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"  then: {fault}", file=sys.stderr)
         return EXIT_SAFETY_FAULT
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _check_telemetry_space(service: Any, out: Path) -> None:
+    """Refuse a run whose telemetry cannot fit on the disk; announce a large one (teleop.results)."""
+    from teleop import results
+
+    run = service.run_config
+    if not run.telemetry.enabled:
+        return
+    cycles = int(round(run.duration_s * run.controller.rate_hz))
+    columns = len(service.telemetry_columns()) + (1 if run.safety.enabled else 0)  # safety_state: after start()
+    needed = results.telemetry_bytes(results.expected_rows(cycles, run.telemetry.decimation), columns)
+    warning = results.check_disk_space(out, needed, f"the telemetry of {run.duration_s:g} s at "
+                                                    f"{run.controller.rate_hz:g} Hz")
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+def _warn_if_fallback_build() -> None:
+    from teleop import native
+
+    warning = getattr(native, "fallback_warning", lambda: None)()
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _write_safety(result: Any, loaded: Any, path: Path) -> None:
@@ -216,55 +350,93 @@ def _write_health(service: Any, path: Path) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    config_path = args.run_dir / "config.resolved.yaml"
-    if not config_path.exists():
-        print(f"{args.run_dir}: no config.resolved.yaml; is this a run directory?", file=sys.stderr)
-        return EXIT_RUNTIME
-    raw = yaml.safe_load(config_path.read_text())
-    previous = args.run_dir / "metrics.json"
-    wall_s = json.loads(previous.read_text()).get("wall_s") if previous.exists() else None
-    return EXIT_OK if _report(args.run_dir, raw, wall_s, plots=not args.no_plots) is not None else EXIT_RUNTIME
+    from teleop import results
+    from teleop.config import load_config
+
+    run_dir: Path = args.run_dir
+    config_path = run_dir / results.RUN_MARKER
+    if not config_path.is_file():
+        raise results.ResultsError(f"{run_dir}: no {results.RUN_MARKER}; a run's results directory holds one")
+    loaded = load_config(config_path)
+    record = _read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {
+        "wall_s": _read_json(run_dir / "metrics.json").get("wall_s") if (run_dir / "metrics.json").exists() else None}
+    telemetry = run_dir / "telemetry.csv"
+    if not telemetry.is_file():
+        raise results.ResultsError(f"{telemetry}: missing; there is nothing to report on (telemetry.enabled was "
+                                   "false, or the run did not start)")
+    expected = record.get("telemetry_rows")
+    problem, whole_rows = results.check_telemetry(telemetry, expected if isinstance(expected, int) else None)
+    target = run_dir
+    if args.out is not None and not results.same_path(args.out, run_dir):
+        results.prepare_output_dir(args.out, option="--out", force=args.force, marker="metrics.json", what="report")
+        target = args.out
+    if problem is not None:
+        if target == run_dir:
+            raise results.ResultsError(
+                f"{telemetry}: {problem}; its metrics would replace the run's own {run_dir / 'metrics.json'}: "
+                "refusing. `teleop report RUN --out DIR` reports on the whole rows into DIR")
+        if whole_rows == 0:
+            raise results.ResultsError(f"{telemetry}: {problem}; there is no whole row to report on")
+        print(f"warning: {telemetry} {problem}: reporting on its {whole_rows} whole rows", file=sys.stderr)
+        record = {**record, "telemetry_rows": whole_rows}
+    metrics = _report(target, telemetry, loaded, record, plots=not args.no_plots,
+                      n_rows=whole_rows if problem is not None else None, safety_dir=run_dir)
+    if record.get("stopped_by") is not None:
+        print(f"the run was stopped early by {record['stopped_by']}", file=sys.stderr)
+    return EXIT_OK if metrics is not None else EXIT_RUNTIME
 
 
-def _report(out: Path, raw: dict[str, Any], wall_s: float | None, plots: bool) -> dict[str, Any] | None:
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object a run wrote, or a ``ResultsError`` saying why it cannot be read."""
+    from teleop.results import ResultsError
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ResultsError(f"{path}: cannot be read as JSON ({exc}); restore it or move it away to report afresh") from None
+    if not isinstance(data, dict):
+        raise ResultsError(f"{path}: holds a JSON {type(data).__name__}, not an object")
+    return data
+
+
+def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plots: bool,
+            n_rows: int | None = None, safety_dir: Path | None = None) -> dict[str, Any] | None:
+    """Metrics (and plots) of a recorded run, written to ``out``; ``record`` is the run's own
+    (run.json: ``wall_s``, ``stopped_by``, ``telemetry_rows``), joined to the metrics."""
     from teleop import analysis, paper
 
-    telemetry = out / "telemetry.csv"
     if not telemetry.exists():
-        print(f"{out}: no telemetry.csv to report on", file=sys.stderr)
+        print(f"{telemetry.parent}: no telemetry.csv to report on", file=sys.stderr)
         return None
-    controller = raw["controller"]
-    heart = (raw.get("world") or {}).get("heart") or {}
-    table = analysis.load_telemetry(telemetry)
-    metrics = analysis.compute_metrics(
-        table, float(controller["force_scale"]), axis=controller.get("axis", "x"),
-        heart_frequency_rad_s=heart.get("frequency_rad_s"), heart_amplitude_m=heart.get("amplitude_m"), wall_s=wall_s,
+    controller = loaded.run.controller
+    heart = getattr(loaded.world, "heart", None)
+    table = analysis.load_telemetry(telemetry, n_rows=n_rows)
+    metrics: dict[str, Any] = analysis.compute_metrics(
+        table, controller.force_scale, axis=controller.axis,
+        heart_frequency_rad_s=getattr(heart, "frequency_rad_s", None),
+        heart_amplitude_m=getattr(heart, "amplitude_m", None), wall_s=record.get("wall_s"),
     )
-    safety_path = out / "safety.json"
+    safety_path = (safety_dir or out) / "safety.json"
     if safety_path.exists():  # the supervisor's record of the run (teleop run writes it)
-        metrics.update(json.loads(safety_path.read_text()))
+        metrics.update(_read_json(safety_path))
+    metrics.update({key: record.get(key) for key in ("stopped_by", "telemetry_rows")})
     analysis.write_metrics_json(metrics, out / "metrics.json")
-    scenario = raw.get("paper_scenario")
+    scenario = loaded.run.paper_scenario
     print(paper.comparison_table(metrics, scenario) if scenario else json.dumps(analysis.metrics_to_json(metrics), indent=2))
     if plots:
         from teleop import plots as plotting
 
-        axis = controller.get("axis", "x")
-        plotting.plot_positions(table, float(controller["force_scale"]), axis, out / "positions.png")
-        plotting.plot_forces(table, float(controller["force_scale"]), axis, out / "forces.png")
+        plotting.plot_positions(table, controller.force_scale, controller.axis, out / "positions.png")
+        plotting.plot_forces(table, controller.force_scale, controller.axis, out / "forces.png")
     return metrics
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    import os
-
-    from teleop import study
-    from teleop.config import ConfigError
+    from teleop import results, study
 
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
-    if loaded is None:
-        return EXIT_INVALID_CONFIG
     out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
+    results.prepare_output_dir(out, option="--out", force=args.force, marker="trials.jsonl", what="study")
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     bar: Any = None
 
@@ -274,16 +446,19 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar = _progress_bar(f"{loaded.run.name}: {total} trials")
         bar(done, total)
 
+    from teleop.config import ConfigError
+
     try:
         result = study.run_study(args.config, args.trials, out, overrides=tuple(args.overrides),
                                  simulate=args.backend == "sim", jobs=jobs, keep_telemetry=args.keep_telemetry,
                                  progress=None if args.no_progress else progress)
-    except ConfigError as exc:
-        print(str(exc), file=sys.stderr)
-        return EXIT_INVALID_CONFIG
+    except ConfigError:
+        raise
     except Exception as exc:  # noqa: BLE001 - a trial failed: say so, and where the finished ones are
-        print(f"study failed: {type(exc).__name__}: {exc}; the trials that finished are in {out / 'trials.jsonl'}",
-              file=sys.stderr)
+        record = out / "trials.jsonl"
+        where = (f"; the trials that finished are in {record}" if record.exists() and record.stat().st_size
+                 else "; no trial had finished")
+        print(f"study failed: {type(exc).__name__}: {exc}{where}", file=sys.stderr)
         return EXIT_RUNTIME
     finally:
         if bar is not None:
@@ -296,7 +471,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 def _progress_bar(name: str) -> Any:
     from tqdm import tqdm
 
-    bar = tqdm(total=100, desc=name, unit="%", leave=True, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}")
+    bar = tqdm(total=100, desc=name, unit="%", leave=True,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed} elapsed, ETA {remaining}")
 
     def update(done: int, total: int) -> None:
         target = int(100 * done / max(total, 1))

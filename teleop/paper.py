@@ -228,7 +228,7 @@ def comparison_table(metrics: Mapping[str, Any], scenario: str | os.PathLike[str
         lines.append(f"| {label} | {_fmt(r, kind)} | {_fmt(p, kind)} | {_compare(r, p, kind)} |")
     known = {k for k, _, _ in _ROWS}
     for key, value in metrics.items():
-        if key in known:
+        if key in known or key == "telemetry_rows" or (key == "stopped_by" and value is None):
             continue
         if isinstance(value, str):
             shown = value

@@ -32,7 +32,8 @@ from drivers.can.link import CanDeviceConfig
 from drivers.can.master import CanMaster
 from drivers.can.proxies import CanRobotConfig
 from drivers.faults import FaultSpec
-from teleop.config import LoadedConfig
+from drivers.errors import DeviceError
+from teleop.config import ConfigError, ConfigIssue, LoadedConfig, is_virtual
 from teleop.controller import Controller
 from teleop.loop import ControlLoop
 from teleop.safety import SafetyFault, Supervisor
@@ -45,6 +46,8 @@ class RunResult:
     sim_time_s: float
     wall_s: float
     stopped_by: str | None = None  # "SIGINT", "SIGTERM", an exception message, or None
+    #: rows written to the telemetry file (``teleop report`` checks a recording against it)
+    telemetry_rows: int | None = None
     late_cycles: int = 0
     lateness_s: list[float] = field(default_factory=list)
     telemetry_path: Path | None = None
@@ -54,7 +57,7 @@ class RunResult:
 
 
 class Service:
-    def __init__(self, loaded: LoadedConfig, output_dir: Path | None = None) -> None:
+    def __init__(self, loaded: LoadedConfig, output_dir: Path | None = None, source: str = "configuration") -> None:
         self.loaded = loaded
         self.run_config = loaded.run
         self.output_dir = output_dir  # where relative CAN record files go
@@ -66,9 +69,29 @@ class Service:
         self.devices: dict[str, Device] = {}
         self._stop_reason: str | None = None
         self._loop: ControlLoop | None = None  # while run() runs
+        #: the result of the latest run(), filled in as far as it got even when the run raised
+        self.result: RunResult | None = None
+        self.source = source  # the configuration's file, for the errors build() reports
+        self._building = "devices"  # the section build() is building, for its errors
 
     # -- composition --------------------------------------------------------------------------
-    def build(self) -> None:
+    def build(self, *, open_buses: bool = True) -> None:
+        """Build the world, the firmware behind the virtual buses, and the devices, in that order.
+
+        A backend's constructor is the last judge of its configuration (an axis its world lacks, a
+        sample rate above the physics rate, a simulated device without a world): what it refuses
+        is a ``ConfigError`` naming the section (``devices.NAME``, ``world``, ...), as ``validate``
+        reports it. ``open_buses=False`` (``teleop validate``) opens no bus but the in-process
+        virtual ones, so that a hardware configuration validates without its hardware.
+        """
+        try:
+            self._build(open_buses)
+        except ConfigError:
+            raise
+        except _CONSTRUCTOR_ERRORS as exc:
+            raise ConfigError([ConfigIssue(self._building, str(exc))], self.source) from None
+
+    def _build(self, open_buses: bool) -> None:
         run, loaded = self.run_config, self.loaded
         resources: dict[str, Any] = {"seed": run.seed, "faults": self._faults_by_device()}
         behind_virtual_bus = [name for name in run.devices if loaded.on_virtual_bus(name)]
@@ -76,6 +99,7 @@ class Service:
         # A hardware configuration may carry a world for `--backend sim`; it is built only when some
         # device is simulated in this process.
         if run.world is not None and (in_process or behind_virtual_bus):
+            self._building = "world"
             world = create_device(run.world.backend, "world", loaded.world, resources)  # type: ignore[arg-type]
             if not isinstance(world, Simulator):
                 raise TypeError(f"world: backend {run.world.backend!r} is not a Simulator")
@@ -87,10 +111,13 @@ class Service:
             self.firmware = self._build_firmware(behind_virtual_bus, buses, device_configs, resources)
             resources["can_pump"] = self.firmware.poll
         used = {config.bus for config in device_configs.values() if isinstance(config, CanDeviceConfig) and isinstance(config.bus, str)}
-        self.ports = {name: _open_port(name, bus) for name, bus in buses.items() if name in used}
+        self.ports = {name: _open_port(name, bus) for name, bus in buses.items()
+                      if name in used and (open_buses or is_virtual(bus))}
         resources["can_buses"] = self.ports
         for name, section in run.devices.items():
+            self._building = f"devices.{name}"
             self.devices[name] = create_device(section.backend, name, device_configs[name], resources)
+        self._building = "controller.roles"
         roles = run.controller.roles
         self.master: Robot = self._role(roles.master_robot, Robot)
         self.slave: Robot = self._role(roles.slave_robot, Robot)
@@ -98,8 +125,14 @@ class Service:
         self.slave_sensor: ForceSensor = self._role(roles.slave_sensor, ForceSensor)
         self.heart_tracker: MotionTracker | None = self._role(roles.heart_tracker, MotionTracker) if roles.heart_tracker else None
         safety = run.safety
+        self._building = "controller"
         self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names,
                                      force_limit_n=safety.force_limit_n if safety.enabled else None)
+        if self.world is not None:
+            # Configuring the world only wires what the devices registered (the robot the operator
+            # holds, the one touching the tissue): in-process, no hardware, so a wrong name is caught here.
+            self._building = "world"
+            self.world.configure()
 
     def _build_firmware(self, names: list[str], buses: dict[str, BusConfig], device_configs: dict[str, BaseModel],
                         resources: dict[str, Any]) -> Firmware:
@@ -111,6 +144,7 @@ class Service:
         for name in names:
             section = run.devices[name].simulated
             assert section is not None  # validation refuses a virtual-bus device without one
+            self._building = f"devices.{name}.simulated"
             device = simulated[name] = create_device(section.backend, name, loaded.simulated[name], resources)
             config = device_configs[name]
             assert isinstance(config, CanDeviceConfig)
@@ -123,6 +157,7 @@ class Service:
             if isinstance(config, CanRobotConfig):
                 node["profile"] = config.profile
             nodes.append(node)
+        self._building = "buses"
         firmware = create_device("sim.can_firmware", "firmware", {"nodes": nodes},
                                  {"simulated_devices": simulated, "bus_configs": bus_configs})
         if not isinstance(firmware, Firmware):
@@ -167,7 +202,8 @@ class Service:
         its node to answer).
         """
         for device in self._all_devices():
-            device.configure()
+            if device.state is DeviceState.UNCONFIGURED:  # build() configured the world
+                device.configure()
             if device is self.firmware:
                 device.activate()
         if any(isinstance(config, CanDeviceConfig) for config in self.loaded.devices.values()):
@@ -239,7 +275,7 @@ class Service:
             run.telemetry.decimation, checkpoint=_let_python_run)
         loop.stop_reason = self._stop_reason
         previous = self._install_signal_handlers()
-        result = RunResult(0, 0.0, 0.0, telemetry_path=telemetry_path)
+        result = self.result = RunResult(0, 0.0, 0.0, telemetry_path=telemetry_path)
         # The loop makes no reference cycles (everything it allocates is freed by reference
         # counting), so the cyclic collector's passes over the heap would be pure overhead and
         # jitter in it: paused for the run, restored after.
@@ -267,6 +303,7 @@ class Service:
             self._restore_signal_handlers(previous)
             if writer is not None:
                 writer.close()
+                result.telemetry_rows = writer.rows_written
             if progress is not None:
                 progress(result.cycles, cycles)
         return result
@@ -298,6 +335,12 @@ class Service:
             self._loop.stop_reason = reason
 
 
+#: what a backend's constructor raises when its configuration cannot work (drivers.errors.DeviceError
+#: covers a missing resource, such as a world for a simulated device; ArithmeticError a model whose
+#: numbers overflow or divide by zero when it is discretized)
+_CONSTRUCTOR_ERRORS = (ValueError, TypeError, ArithmeticError, DeviceError)
+
+
 def _let_python_run() -> None:
     """The compiled loop's checkpoint (teleop.loop.ControlLoop): being interpreted, a call to it is
     where CPython runs a pending SIGINT or SIGTERM handler and lets other threads have the GIL."""
@@ -324,4 +367,4 @@ def _check_same_axes(name: str, config: CanDeviceConfig, device: Device) -> None
     wanted = getattr(config, "axes", None)
     actual = getattr(device, "axis_names", None)
     if wanted is not None and actual is not None and tuple(wanted) != tuple(actual):
-        raise ValueError(f"devices.{name}: the proxy has axes {list(wanted)}, its simulated device {list(actual)}")
+        raise ValueError(f"the proxy has axes {list(wanted)}, its simulated device {list(actual)}: they must be the same")
