@@ -32,7 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     and exit 2; a failure of the tool itself one line and exit 1, its traceback only with
     ``TELEOP_DEBUG=1``: a traceback is no message for a person at a surgical robot."""
     parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a malformed option (argparse printed why: exit 2)
+        return exc.code if isinstance(exc.code, int) else EXIT_INVALID_CONFIG
     stale = stale_extensions()
     if stale:
         print(f"teleop: {stale_message(stale)}", file=sys.stderr)

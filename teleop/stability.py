@@ -26,30 +26,43 @@ if TYPE_CHECKING:
 
 
 def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float, rate_hz: float) -> float:
+    """Largest modulus of the sampled closed loop's poles: the PID of ``teleop.pid`` on the ZOH plant.
+
+    Computed as the eigenvalues of the closed loop's state matrix rather than the roots of its
+    characteristic polynomial (the module docstring): the poles crowd near z = 1 at high rates
+    (the double integrator, the slow integral pole), where polynomial roots lose about half their
+    digits and would put a stable loop at a radius above 1. The states are the plant's ``x``, the
+    integral up to the last cycle ``I`` and the last error ``e_prev``; per cycle, with ``e = -C x``:
+
+        u = (Kp + Ki T + Kd / T) e + Ki I - (Kd / T) e_prev,  x <- A x + B u,  I <- I + T e,  e_prev <- e
+    """
     t = 1.0 / rate_hz
-    num_d, den_d, _ = signal.cont2discrete((np.asarray(num, float), np.asarray(den, float)), t, method="zoh")
-    num_d = np.trim_zeros(np.atleast_1d(np.squeeze(num_d)), "f")
+    a, b, c, _ = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
+    ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), t, method="zoh")
+    n = ad.shape[0]
+    error_gain = -(kp + ki * t + kd / t) * (bd @ cd)  # u's dependence on x through e = -C x
     if ki == 0.0:
-        # A PD controller: without the integrator the (z - 1) factor of the general form cancels,
-        # and leaving it in would put a spurious root at exactly 1.
-        pid_num = np.polyadd(kp * np.array([t, 0.0]), kd * np.array([1.0, -1.0]))
-        pid_den = np.array([t, 0.0])
+        closed = np.block([[ad + error_gain, -(kd / t) * bd], [-cd, np.zeros((1, 1))]])
     else:
-        pid_num = np.polyadd(np.polyadd(kp * np.polymul([t, 0.0], [1.0, -1.0]), ki * t * np.array([t, 0.0, 0.0])),
-                             kd * np.polymul([1.0, -1.0], [1.0, -1.0]))
-        pid_den = np.polymul([t, 0.0], [1.0, -1.0])
-    characteristic = np.polyadd(np.polymul(den_d, pid_den), np.polymul(num_d, pid_num))
-    return float(np.max(np.abs(np.roots(characteristic))))
+        closed = np.block([
+            [ad + error_gain, ki * bd, -(kd / t) * bd],
+            [-t * cd, np.ones((1, 1)), np.zeros((1, 1))],
+            [-cd, np.zeros((1, 1)), np.zeros((1, 1))],
+        ])
+    assert closed.shape == (n + (1 if ki == 0.0 else 2),) * 2
+    return float(np.max(np.abs(np.linalg.eigvals(closed))))
 
 
 def lowest_stable_rate_hz(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float,
-                          start_hz: float, limit_hz: float = 1e7) -> float | None:
-    """Smallest rate >= start_hz with pole radius < 1 (to 0.1%), or None below ``limit_hz``."""
+                          start_hz: float, limit_hz: float = 1e5) -> float | None:
+    """Smallest rate >= start_hz with pole radius < 1 (to 0.1%), or None up to ``limit_hz``."""
     rate = start_hz
     while pid_pole_radius(num, den, kp, ki, kd, rate) >= 1.0:
-        rate *= 1.25
-        if rate > limit_hz:
+        if rate >= limit_hz:
             return None
+        rate = min(rate * 1.25, limit_hz)
+    if rate == start_hz:
+        return rate
     low, high = rate / 1.25, rate
     while high - low > 1e-3 * high:
         mid = 0.5 * (low + high)
@@ -123,8 +136,12 @@ def _check_pid(run: RunConfig, devices: dict[str, BaseModel], simulated: dict[st
     radius = pid_pole_radius(num, den, pid.kp, pid.ki, pid.kd, rate)
     if radius < 1.0:
         return []
-    lowest = lowest_stable_rate_hz(num, den, pid.kp, pid.ki, pid.kd, rate)
-    where = f"the lowest stable rate is {lowest:.0f} Hz" if lowest else "no rate up to 10 MHz is stable"
+    from teleop.config.checks import CONTROL_RATE_RANGE_HZ
+
+    highest = CONTROL_RATE_RANGE_HZ[1]
+    lowest = lowest_stable_rate_hz(num, den, pid.kp, pid.ki, pid.kd, rate, highest)
+    where = (f"the lowest stable rate is {lowest:.0f} Hz" if lowest else
+             f"no control rate up to {highest:g} Hz makes these gains stable: change the gains")
     return [ConfigIssue(
         "controller.rate_hz",
         f"{rate:g} Hz makes the {role} loop unstable: PID (kp={pid.kp}, ki={pid.ki}, kd={pid.kd}) on {device!r} "
