@@ -8,6 +8,9 @@ same results, several times slower.
 An editable install builds the extensions next to the sources, and Python imports an extension
 before the ``.py`` beside it: a source edited after the build would not run. ``stale_extensions``
 finds those, and the CLI and the tests refuse to run them.
+
+If the C compile fails at install, setup.py builds the interpreted package instead, and records
+that (``write_build_record``) beside this file.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import importlib
 import importlib.machinery
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -106,3 +110,22 @@ def stale_message(stale: list[str]) -> str:
             f"instead of them: {', '.join(stale)}. Rebuild with `pip install -e .` (about a minute; a git "
             "checkout that rewrote them counts as a change), or reinstall with TELEOP_PURE_PYTHON=1 set to run "
             "them interpreted.")
+
+
+#: the record setup.py writes of the build it made, beside this file (git-ignored)
+BUILD_RECORD = "native_build.json"
+
+
+def write_build_record(directory: Path, build: str, error: str | None = None) -> None:
+    """Record the build made: "compiled", "pure" (TELEOP_PURE_PYTHON=1) or "fallback" (the C
+    compile failed with ``error``). Called by setup.py; ``directory`` is where the package goes."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / BUILD_RECORD).write_text(json.dumps({"build": build, "error": error}) + "\n")
+
+
+def fallback_message(error: str | None) -> str:
+    """What the fallback costs and how to get the compiled build: one line."""
+    return (f"the compiled build failed at install ({error}), so the per-cycle modules run interpreted, "
+            "about 3x slower (README, Speed); to compile them, install a working C compiler and run "
+            "`pip install -v -e .` again (-v shows any compiler error)")
+
