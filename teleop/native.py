@@ -10,7 +10,8 @@ before the ``.py`` beside it: a source edited after the build would not run. ``s
 finds those, and the CLI and the tests refuse to run them.
 
 If the C compile fails at install, setup.py builds the interpreted package instead, and records
-that (``write_build_record``) beside this file.
+that (``write_build_record``) beside this file: ``build_description`` (for ``teleop --version``)
+and ``fallback_warning`` say so at run time, since pip shows nothing of a build that succeeds.
 """
 
 from __future__ import annotations
@@ -123,9 +124,48 @@ def write_build_record(directory: Path, build: str, error: str | None = None) ->
     (directory / BUILD_RECORD).write_text(json.dumps({"build": build, "error": error}) + "\n")
 
 
+def read_build_record(directory: Path = Path(__file__).parent) -> dict[str, str | None] | None:
+    """The record of the build installed, or None where there is none (a checkout never built)."""
+    try:
+        record: dict[str, str | None] = json.loads((directory / BUILD_RECORD).read_text())
+    except (OSError, ValueError):
+        return None
+    return record
+
+
 def fallback_message(error: str | None) -> str:
     """What the fallback costs and how to get the compiled build: one line."""
     return (f"the compiled build failed at install ({error}), so the per-cycle modules run interpreted, "
             "about 3x slower (README, Speed); to compile them, install a working C compiler and run "
             "`pip install -v -e .` again (-v shows any compiler error)")
 
+
+def describe_build(compiled: list[str], interpreted: list[str], record: dict[str, str | None] | None) -> str:
+    """``build_description`` from what is importable and the build's record."""
+    if not interpreted:
+        return f"compiled (mypyc, {len(compiled)} of {len(compiled)} per-cycle modules)"
+    if compiled:  # not a build this project makes: extensions removed or added by hand
+        return (f"partly compiled (mypyc, {len(compiled)} of {len(compiled) + len(interpreted)} per-cycle "
+                f"modules; interpreted: {', '.join(interpreted)})")
+    build, error = (record.get("build"), record.get("error")) if record is not None else (None, None)
+    if build == "fallback":
+        return f"interpreted: {fallback_message(error)}"
+    if build == "pure":
+        return "interpreted (TELEOP_PURE_PYTHON=1)"
+    if build == "compiled":
+        return "interpreted (the compiled build's extensions are missing: run `pip install -e .` again)"
+    return "interpreted (how it was built is not recorded: a checkout never built, or a TELEOP_PURE_PYTHON=1 wheel)"
+
+
+def build_description() -> str:
+    """One line for ``teleop --version``: which build is installed, and why when interpreted."""
+    return describe_build(*compiled_modules(), read_build_record())
+
+
+def fallback_warning() -> str | None:
+    """A warning line for ``teleop run`` when the compiled build failed at install, else None."""
+    compiled, _ = compiled_modules()
+    record = read_build_record()
+    if compiled or record is None or record.get("build") != "fallback":
+        return None
+    return f"warning: {fallback_message(record.get('error'))}"
