@@ -87,13 +87,19 @@ def _version() -> str:
         release = version("beating-heart-teleop")
     except PackageNotFoundError:
         release = "unknown (not installed)"
-    describe = getattr(native, "build_description", None)
-    if describe is not None:
-        build = describe()
-    else:
-        compiled, expected = native.compiled_modules()
-        build = f"compiled (mypyc, {len(compiled)} of {len(expected)} per-cycle modules)" if compiled else "interpreted"
-    return f"teleop {release}, {build}"
+    return f"teleop {release}, {native.build_description()}"
+
+
+class _VersionAction(argparse.Action):
+    """--version, worked out only when asked: telling the build imports every compiled module."""
+
+    def __init__(self, option_strings: list[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        print(_version())
+        parser.exit()
 
 
 def _config_argument(parser: argparse.ArgumentParser) -> None:
@@ -113,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="teleop", description="List backends, validate configurations, run the controller, report on a run, "
                                    "run the user study.")
-    parser.add_argument("--version", action="version", version=_version(),
+    parser.add_argument("--version", action=_VersionAction,
                         help="print the version and which build (compiled or interpreted) is installed")
     sub = parser.add_subparsers(required=True, metavar="COMMAND")
 
@@ -320,9 +326,9 @@ def _check_telemetry_space(service: Any, out: Path) -> None:
 def _warn_if_fallback_build() -> None:
     from teleop import native
 
-    warning = getattr(native, "fallback_warning", lambda: None)()
+    warning = native.fallback_warning()
     if warning:
-        print(f"warning: {warning}", file=sys.stderr)
+        print(f"teleop: {warning}", file=sys.stderr)
 
 
 def _write_safety(result: Any, loaded: Any, path: Path) -> None:

@@ -24,8 +24,10 @@ class Strict(BaseModel):
 class ImpedanceSpec(Strict):
     """Table 1: a reference model by stiffness, natural frequency and damping ratio."""
 
-    stiffness_n_per_m: float = Field(gt=0.0)
-    natural_frequency_rad_s: float = Field(gt=0.0)
+    # Bounds far outside any reference model a teleoperator renders (Table 3: 10-200 N/m, 1-50 rad/s),
+    # inside which the models' exact discretization stays finite.
+    stiffness_n_per_m: float = Field(ge=1e-3, le=1e6, description="k, N/m (Table 3: 10 to 200)")
+    natural_frequency_rad_s: float = Field(ge=1e-3, le=1e4, description="wn, rad/s (Table 1: 1 or 50)")
     damping_ratio: float = Field(gt=0.0, le=5.0)
 
     def impedance(self) -> Impedance:
