@@ -1,5 +1,6 @@
 """The service: lifecycle ownership, wall-clock pacing, clean shutdown on signals, telemetry kept."""
 
+import json
 import os
 import signal
 import subprocess
@@ -52,12 +53,17 @@ def test_a_signal_stops_the_run_cleanly_and_keeps_the_telemetry(tmp_path, sig, s
         [sys.executable, "-m", "teleop.cli", "run", str(MVA), "--out", str(out), "--no-progress", "--no-plots"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    deadline = time.time() + 60
-    telemetry = out / "telemetry.csv"
-    while time.time() < deadline and not (telemetry.exists() and telemetry.stat().st_size > 200_000):
-        time.sleep(0.05)
-    proc.send_signal(sig)
-    stdout, stderr = proc.communicate(timeout=60)
+    try:
+        deadline = time.time() + 60
+        telemetry = out / "telemetry.csv"
+        while time.time() < deadline and not (telemetry.exists() and telemetry.stat().st_size > 200_000):
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # stopped by its process id, whatever failed above
+            proc.kill()
+            proc.wait()
     assert proc.returncode == status, stderr
     assert signal.Signals(sig).name in stderr
     table = analysis.load_telemetry(telemetry)
@@ -65,7 +71,13 @@ def test_a_signal_stops_the_run_cleanly_and_keeps_the_telemetry(tmp_path, sig, s
     assert 0 < rows < 400000
     # every cycle that ran is in the file: nothing buffered was lost on the way out
     assert table["cycle"][-1] == rows - 1
-    assert (out / "metrics.json").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stopped_by"] == signal.Signals(sig).name and metrics["telemetry_rows"] == rows
+    # the recording is whole (it ends where the run stopped), and the report says how it ended
+    report = subprocess.run([sys.executable, "-m", "teleop.cli", "report", str(out), "--no-plots"], cwd=ROOT,
+                            capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    assert f"stopped early by {signal.Signals(sig).name}" in report.stderr
 
 
 def test_a_signal_stops_a_run_with_neither_telemetry_nor_progress():
