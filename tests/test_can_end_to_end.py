@@ -314,3 +314,42 @@ def test_one_drain_per_cycle_serves_every_proxy_and_late_frames_wait_for_the_nex
     rig.firmware.poll()
     p["master"].read_state()  # the next cycle's first read drains it, with the answers
     assert p["heart"].health().counters["rx_ok"] == ok + 2
+
+
+def test_a_reply_missing_at_the_read_counts_as_no_reply_in_that_cycle() -> None:
+    """Every node answers every SYNC: a part that has not when the proxy reads is a lost frame at
+    once (``rx_no_reply``), before any later frame's counter could show the gap (``rx_missing``)."""
+    from drivers.faults import FaultSpec
+
+    world, sim = _sim()
+    bus = _bus("classic")  # the ATI Gamma's wrench in two frames: two parts
+    firmware = SimFirmware()
+    drop = FaultSpec(kind="drop", device="slave_ft", at_s=0.0025, until_s=0.0035)  # the SYNC at 3 ms only
+    firmware.add_force_sensor(sim["slave_ft"], bus, 4, faults=[drop])
+    firmware.start()
+    port = CanPort.open(bus, "host")
+    sensor = CanForceSensor("slave_ft", CanForceSensor.Config(bus="host", node_id=4, model="ati_gamma"),
+                            {"world": world, "can_buses": {"host": port}, "can_pump": firmware.poll})
+    sensor.configure()
+    sensor.activate()
+    master = CanMaster([port])
+    try:
+        sensor.read_wrench()  # before the first SYNC: nothing to answer yet
+        assert "rx_no_reply" not in sensor.health().counters
+        seen = []
+        for _ in range(6):
+            master.sync()
+            firmware.poll()
+            sensor.read_wrench()
+            sensor.read_wrench()  # a second read of the same cycle counts again: once per read
+            counters = sensor.health().counters
+            seen.append((counters.get("rx_no_reply", 0), counters.get("rx_missing", 0)))
+            firmware.poll()
+            world.step(PERIOD_S)
+        # cycles at 0..5 ms; the answer to the SYNC at 3 ms (both frames) is dropped
+        assert seen == [(0, 0), (0, 0), (0, 0), (4, 0), (4, 2), (4, 2)]
+        assert firmware.nodes[0].counters["injected_drop"] == 2
+    finally:
+        sensor.shutdown()
+        firmware.close()
+        port.close()

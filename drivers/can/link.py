@@ -8,6 +8,17 @@ says never came; ``rx_timeout`` counts reads that waited ``receive_timeout_s`` i
 bumps ``tx`` (and ``tx_saturated`` per signal clamped to its range, ``tx_error`` per frame the
 interface refused).
 
+``rx_no_reply`` is the prompt count of lost frames: in this cyclic protocol every node answers
+every SYNC, so a part of a value (one frame: a robot axis's state, one wrench frame, a tracker
+axis) that has not answered the latest SYNC when a read is done waiting
+(``CanLink.wait_for_cycle``) is a frame lost right then: one count per read and per such part.
+Lockstep runs answer each SYNC before the reads, and before the first SYNC there is nothing to
+answer, so a healthy run never counts it. A dropped frame is counted twice over time, as
+``rx_no_reply`` at the read and as ``rx_missing`` when the next frame's counter jumps: the two
+overlap, so add ``rx_no_reply`` (not ``rx_missing``) to ``rx_repeated`` for lost-or-repeated
+frames. A node that sends nothing (silent, or a value it cannot encode) counts ``rx_no_reply``
+at every read.
+
 Time: a proxy's clock is ``resources["clock"]`` if given, else the simulated world's time if a
 ``drivers.Simulator`` is in ``resources["world"]`` (lockstep: a frame counts as received when it is
 drained), else the wall clock ``time.time``, in which case a frame's receive time is the
@@ -176,28 +187,39 @@ class CanLink:
     def drain(self) -> None:
         self._port().drain()
 
-    def wait_for_cycle(self, sync_seen: Callable[[], int]) -> None:
-        """After a SYNC on this port, wait up to ``receive_timeout_s`` until ``sync_seen()`` reaches it.
+    def wait_for_cycle(self, sync_seen: list[int]) -> None:
+        """After a SYNC on this port, wait up to ``receive_timeout_s`` until every part answered it.
 
-        ``sync_seen`` returns the port's ``sync_count`` as of the oldest part of the device's value.
-        Without a timeout (lockstep) this only drains what is there.
+        ``sync_seen`` holds, per part of the device's value (one frame each), the port's
+        ``sync_count`` when that part last came. Without a timeout (lockstep) this only drains
+        what is there. A part still behind the latest SYNC after that is a frame lost now:
+        counted as ``rx_no_reply`` (once per read and part; module docstring).
 
         A device whose every part already answers the latest SYNC skips the drain: another
         device's read on the shared port dispatched its frames, and all a further drain could
         find is frames for other devices (dispatched when those read) or extra frames for this
         one beyond its answer (dispatched at the next cycle's first read). Per cycle, that
         leaves one drain per port, not one per device, each ending in an empty ``recv``.
-        Before the first SYNC there is nothing to compare with, so every read drains.
+        Before the first SYNC there is nothing to compare with, so every read drains, and
+        nothing counts as unanswered.
         """
         port = self._port()
         target = port.sync_count
-        if target and sync_seen() >= target:
+        if target and min(sync_seen) >= target:
             return
         port.drain()
+        if not target:
+            return
         timeout = port.receive_timeout_s
-        if timeout > 0.0 and target and sync_seen() < target:
-            if not port.wait(timeout, lambda: sync_seen() >= target):
+        if timeout > 0.0 and min(sync_seen) < target:
+            if not port.wait(timeout, lambda: min(sync_seen) >= target):
                 self.device.count("rx_timeout")
+        behind = 0
+        for seen in sync_seen:
+            if seen < target:
+                behind += 1
+        if behind:
+            self.device.count("rx_no_reply", behind)
 
     @property
     def sync_count(self) -> int:

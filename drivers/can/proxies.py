@@ -80,9 +80,6 @@ class _Parts:
     def oldest_rx_s(self) -> float:
         return min(self.rx_s)
 
-    def oldest_sync(self) -> int:
-        return min(self.sync_seen)
-
 
 # ------------------------------------------------------------------------------------------------
 class CanRobotConfig(CanDeviceConfig):
@@ -174,7 +171,7 @@ class CanRobot(Robot):
 
     def _read_state(self) -> RobotState:
         link, parts = self._link, self._parts
-        link.wait_for_cycle(parts.oldest_sync)
+        link.wait_for_cycle(parts.sync_seen)
         oldest = parts.oldest_rx_s()
         link.check_fresh(oldest, "state")
         state = self._latest
@@ -315,7 +312,7 @@ class CanForceSensor(ForceSensor):
 
     def _read_wrench(self) -> Wrench:
         link, parts = self._link, self._parts
-        link.wait_for_cycle(parts.oldest_sync)
+        link.wait_for_cycle(parts.sync_seen)
         oldest = parts.oldest_rx_s()
         link.check_fresh(oldest, "wrench")
         wrench = self._wrench
@@ -426,7 +423,7 @@ class CanHeartTracker(MotionTracker):
 
     def _read_position(self) -> TrackedPosition:
         link, parts = self._link, self._parts
-        link.wait_for_cycle(parts.oldest_sync)
+        link.wait_for_cycle(parts.sync_seen)
         oldest = parts.oldest_rx_s()
         link.check_fresh(oldest, "position")
         position = self._position
