@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 
 class LinearAxis:
@@ -20,6 +20,11 @@ class LinearAxis:
     ``scipy.signal.cont2discrete``. Position is ``C x``; velocity is ``C A x``, exact because
     ``C B = 0`` for relative degree >= 2. ``acceleration_m_s2`` is the mean acceleration over the
     last step, ``(v[k+1] - v[k]) / dt``, which is what an accelerometer averaging over the step reads.
+
+    ``hold()`` is a holding brake: the axis is locked where it is, at rest (its state set to the
+    rest state at that position, ``A x = 0``, ``C x = p``), and steps leave it there whatever the
+    effort, until ``release()``. Only an axis with a free integrator (a rest state at every
+    position: both simulated robots) can be held.
     """
 
     def __init__(self, num: Sequence[float], den: Sequence[float], dt_s: float) -> None:
@@ -40,6 +45,9 @@ class LinearAxis:
         self.position_m: float = 0.0
         self.velocity_m_s: float = 0.0
         self.acceleration_m_s2: float = 0.0
+        # the rest state at 1 m (A x = 0, C x = 1), scaled by the position when the axis is held
+        self._rest: list[float] = _rest_state(a, c)
+        self.held: bool = False
 
     @property
     def at_rest(self) -> bool:
@@ -49,9 +57,25 @@ class LinearAxis:
         self._x = [0.0] * self._order
         self.position_m = self.velocity_m_s = self.acceleration_m_s2 = 0.0
 
+    def hold(self) -> None:
+        """Lock the axis at its position, at rest (a holding brake), until ``release()``."""
+        if not self._rest:
+            raise ValueError("this axis has no rest state at an arbitrary position (no free integrator): it cannot be held")
+        position = self.position_m
+        self._x = [position * r for r in self._rest]
+        self.velocity_m_s = self.acceleration_m_s2 = 0.0
+        self.held = True
+
+    def release(self) -> None:
+        """Let the axis move again, from rest where it was held."""
+        self.held = False
+
     def step(self, effort: float) -> None:
         """Advance one ``dt_s`` with ``effort`` held constant over the step: ``x <- Ad x + Bd effort``."""
         x = self._x
+        if self.held:
+            self.acceleration_m_s2 = 0.0
+            return
         if effort == 0.0 and not any(x):
             # an axis at rest with zero effort stays exactly at rest
             self.acceleration_m_s2 = 0.0
@@ -69,6 +93,17 @@ class LinearAxis:
         self.acceleration_m_s2 = (velocity - self.velocity_m_s) / self.dt_s
         self.position_m = _dot(self._c, new)
         self.velocity_m_s = velocity
+
+
+def _rest_state(a: np.ndarray, c: np.ndarray) -> list[float]:
+    """The state at rest at position 1 (``A x = 0``, ``C x = 1``), or [] if there is none."""
+    null = linalg.null_space(a)
+    for k in range(null.shape[1]):
+        vector = null[:, k]
+        position = float((c @ vector)[0])
+        if abs(position) > 1e-12:
+            return [float(v) / position for v in vector]
+    return []
 
 
 def _dot(coefficients: list[float], values: list[float]) -> float:

@@ -24,6 +24,13 @@ class SimRobot(Robot):
     Efforts beyond ``effort_limits`` saturate, as a current-limited drive does, and are counted
     (``health().counters['effort_saturated']``). A non-finite effort or a command of the wrong
     length is refused with ``CommandError``.
+
+    The drive's holding brake: ``engage_brake()`` locks every axis where it is, at rest, and the
+    world's physics steps leave it there whatever the effort (``LinearAxis.hold``) until
+    ``release_brake()``. It is a holding brake, engaged at standstill by the firmware's quick
+    stop (``sim_backends.can_nodes.RobotNode``), not a way to stop a moving arm.
+    ``acceleration_per_effort`` is each axis's nominal acceleration per unit effort, what the
+    drive's own loop needs to decelerate at a given rate.
     """
 
     ALL_AXES: tuple[str, ...] = ("x", "y", "z")
@@ -45,11 +52,43 @@ class SimRobot(Robot):
         self._limits = tuple(self.effort_limits)
         self._n_axes = len(self._plants)
         self._latched = self._body.efforts  # the world reads the efforts from this list; updated in place
+        #: the simulated drive's command watchdog behind a bus (SimRobotConfig)
+        self.command_timeout_s: float | None = config.command_timeout_s
+        self.quick_stop_deceleration_m_s2: float = config.quick_stop_deceleration_m_s2
+        self.acceleration_per_effort: tuple[float, ...] = tuple(
+            self._acceleration_per_effort(config, axis) for axis in self.axis_names)
 
     @classmethod
     def effort_limit(cls, config: SimRobotConfig) -> float:
         """Largest absolute effort per axis, in ``effort_unit``."""
         raise NotImplementedError
+
+    @classmethod
+    def _acceleration_per_effort(cls, config: SimRobotConfig, axis: str) -> float:
+        """``num(0) / (s^2 coefficient of den)``: the acceleration per effort of the arm's rigid
+        motion, below the PHANToM's cable resonance and above the Quanser's friction corner."""
+        model = cls.nominal_transfer_function(config, axis)
+        if model is None:
+            raise NotImplementedError(f"{cls.__name__} has no transfer function")
+        num, den = model
+        if len(den) < 3 or den[-3] == 0.0:
+            raise ValueError(f"{cls.__name__}: the model of axis {axis!r} has no s^2 term: no rigid-body acceleration gain")
+        return num[-1] / den[-3]
+
+    @property
+    def braked(self) -> bool:
+        """Whether the holding brake is engaged."""
+        return any(p.held for p in self._plants)
+
+    def engage_brake(self) -> None:
+        """Lock every axis where it is, at rest, until ``release_brake()``; the efforts go to zero."""
+        for i, plant in enumerate(self._plants):
+            plant.hold()
+            self._latched[i] = 0.0
+
+    def release_brake(self) -> None:
+        for plant in self._plants:
+            plant.release()
 
     def _make_plant(self, axis: str, dt_s: float) -> LinearAxis:
         model = self.nominal_transfer_function(self.config, axis)
