@@ -7,8 +7,10 @@ this model, and the safety supervisor (``teleop.safety``) is what must catch the
 - frame faults, on the frames a device's simulated CAN node sends, each frame independently with
   ``probability`` while active: ``drop`` (never sent), ``delay`` (sent ``delay_s`` late),
   ``corrupt`` (a payload bit flipped after the CRC was computed), ``duplicate`` (sent twice);
-- ``silence``: the node sends nothing at all from ``at_s`` (heartbeat included), as a node that
-  lost power or its bus connection;
+- ``silence``: the node neither sends nor receives anything from ``at_s`` (heartbeat included;
+  no SYNC, no command reaches it), as a node that lost power or its bus connection. A silenced
+  robot node therefore sees its command stream stop: its command watchdog quick-stops the robot
+  (``sim_backends.can_nodes.RobotNode``), as a real drive does;
 - sensor faults, on a simulated force sensor's readings: ``freeze`` (the reading at ``at_s``,
   repeated), ``saturate`` (the driven force channels at the rated range), ``nan`` (every value
   NaN), ``bias_jump`` (``bias_n`` added to fx, fy, fz: a sensor that lost its tare).

@@ -8,8 +8,10 @@ command frames to the robot; it answers ``SensorTare`` with the bias it removed;
 decoder and E2E checker as the host's (``counters`` holds what it saw; its heartbeat reports the
 rejected and corrupted ones).
 
-No threads, no timers: nothing happens until ``poll()``, which drains the node's bus endpoint and
-answers what it found. That makes a lockstep simulation deterministic. The API for it:
+No threads, no timers: nothing happens until ``poll()``, which drains the node's bus endpoint,
+answers what it found and runs what the node's own clock makes due (``tick()``: heartbeat, delayed
+frames, a robot node's command watchdog). That makes a lockstep simulation deterministic. The API
+for it:
 
     firmware = SimFirmware()                   # the simulated side of every bus
     # build the world and the simulated devices, then one node per device:
@@ -42,9 +44,13 @@ node is a separate controller.
 The controller service does not use this API directly (``teleop`` never imports ``sim_backends``):
 it builds ``SimFirmwareBackend``, backend ``sim.can_firmware``, through the registry, one node per
 device on a virtual bus. A node also injects the frame and node faults it is given
-(``drivers.faults``: drop, delay, corrupt, duplicate with a seeded probability; silence), on its
-transmit path, where a failing node or cable would act. A node's clock is its device's world time when it has a ``world``
-(simulated devices), else ``time.time``.
+(``drivers.faults``: drop, delay, corrupt, duplicate with a seeded probability, on its transmit
+path, where a failing node or cable would act; silence, on both paths: a node without power or
+cable neither sends nor hears anything, so its command watchdog sees no command). Each hit is
+counted (``injected_<kind>``; a silent node's unheard frames as ``injected_silence_rx``), and the
+node's clock time of the first one is kept (``first_injected_s``; ``first_injected_at_us`` in its
+counters, so that a run's health report says when the fault first touched a frame). A node's
+clock is its device's world time when it has a ``world`` (simulated devices), else ``time.time``.
 """
 
 from __future__ import annotations
@@ -57,9 +63,9 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import can
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from drivers import DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, RobotCommand
+from drivers import DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, RobotCommand, RobotState
 from drivers.can import catalog
 from drivers.can.bus import BusConfig, CanPort
 from drivers.can.e2e import CounterSource, E2EChecker, RxStatus
@@ -68,6 +74,7 @@ from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSp
 from drivers.device import Device
 from drivers.errors import DeviceError, MissingResourceError
 from drivers.faults import FaultSpec
+from sim_backends.robot import SimRobot
 
 NodeHandler = Callable[[DecodedFrame], None]
 
@@ -138,6 +145,9 @@ class SimNode:
         self._next_heartbeat_s: float | None = None
         # injected frame and node faults (drivers.faults), each frame drawn from a seeded generator
         self._injected_faults = tuple(f for f in faults if f.scope in ("frame", "node"))
+        self._silences = tuple(f for f in self._injected_faults if f.kind == "silence")
+        #: the node's clock time of the first frame an injected fault hit (None: none yet)
+        self.first_injected_s: float | None = None
         self._rng = random.Random(f"{seed}:{node_id}")
         self._delayed: list[tuple[float, can.Message]] = []
         self._heartbeat = self.protocol.spec(catalog.heartbeat_frame(self.layout))
@@ -152,6 +162,9 @@ class SimNode:
 
     def _pipeline(self, by_id: Mapping[int, NodeHandler]) -> Callable[[can.Message], None]:
         def on_message(message: can.Message) -> None:
+            if self._silences and self.silent():
+                self._hit("silence_rx", self.clock())  # powerless or cut off: it hears nothing
+                return
             decoded = _last_decoded.decode(self.protocol, message)
             handler = by_id.get(message.arbitration_id) if decoded is not None else None
             if decoded is None or handler is None:
@@ -169,6 +182,18 @@ class SimNode:
         self.on_sync()
         self.heartbeat_if_due()
 
+    def silent(self) -> bool:
+        """Whether an injected ``silence`` is active now (the node neither sends nor receives)."""
+        now = self.clock()
+        return any(f.active(now) for f in self._silences)
+
+    def _hit(self, kind: str, now: float) -> None:
+        """Count a frame an injected fault hit; remember when the first one was."""
+        self.counters[f"injected_{kind}"] += 1
+        if self.first_injected_s is None:
+            self.first_injected_s = now
+            self.counters["first_injected_at_us"] = round(now * 1e6)
+
     # -- behaviour ------------------------------------------------------------------------------
     def _sample(self, read: Callable[[], Any], refused: str = "read_refused") -> Any:
         """``read()``, or None (counted as ``refused``) when the device refuses in its state."""
@@ -182,12 +207,19 @@ class SimNode:
         """Sample the device and publish its frames. Subclasses implement it."""
 
     def poll(self) -> int:
-        """Drain the bus endpoint, answering every frame found; send the heartbeat and delayed frames if due.
-        Returns frames drained."""
+        """Drain the bus endpoint, answering every frame found, then ``tick()``. Returns frames drained."""
         count = self.port.drain()
+        self.tick()
+        return count
+
+    def tick(self) -> None:
+        """What the node's own clock makes due, heard or not: ``on_clock()``, the heartbeat, delayed frames."""
+        self.on_clock()
         self.heartbeat_if_due()
         self.send_delayed()
-        return count
+
+    def on_clock(self) -> None:
+        """Run what the node does on its own clock (a robot node's command watchdog). Subclasses may implement it."""
 
     def send(self, spec: FrameSpec, values: Mapping[str, float]) -> None:
         frame_id = spec.frame_id(self.node_id)
@@ -217,11 +249,11 @@ class SimNode:
                 continue
             kind = fault.kind
             if kind == "silence":
-                self.counters["injected_silence"] += 1
+                self._hit("silence", now)
                 return True
             if self._rng.random() >= fault.probability:
                 continue
-            self.counters[f"injected_{kind}"] += 1
+            self._hit(kind, now)
             if kind == "drop":
                 return True
             if kind == "delay":
@@ -242,8 +274,12 @@ class SimNode:
         now = self.clock()
         due = [m for t, m in self._delayed if t <= now + 1e-12]
         self._delayed = [(t, m) for t, m in self._delayed if t > now + 1e-12]
+        silent = bool(self._silences) and self.silent()
         for message in due:
-            self._transmit(message)
+            if silent:
+                self._hit("silence", now)
+            else:
+                self._transmit(message)
 
     def heartbeat_if_due(self) -> None:
         now = self.clock()
@@ -286,9 +322,51 @@ class SimNode:
 class RobotNode(SimNode):
     """A robot's node: publishes ``RobotState_<axis>`` per axis on SYNC, applies ``<Profile>Command_<axis>``.
 
-    ``command_timeout_s`` (off by default) is the firmware's watchdog: at a SYNC, if no command came
-    for longer than that, the efforts go to zero (counted as ``command_timeout``).
+    The command watchdog, as real drives have one (CiA 402's reaction to a lost command stream):
+    once ``command_timeout_s`` has passed without a command, checked on the node's own clock (``tick()``:
+    every poll, heard SYNC or not, since a node cut off from the bus hears no SYNC either), the
+    drive quick-stops (counted as ``command_timeout``). Its own loop, closed on the robot's true
+    state (the drive's encoder, ``read_state`` of the device behind the node), brings each axis
+    from the velocity it had down a ramp of ``quick_stop_deceleration_m_s2`` (CiA 402 0x6085) to
+    standstill; at standstill (every axis below ``STANDSTILL_M_S`` once the ramp is over, or
+    ``STANDSTILL_TIMEOUT_S`` after that at the latest) it engages the robot's holding brake and
+    zeroes the efforts (counted as ``brake_engaged``). A command arriving ends the quick stop: the
+    brake is released and the command applied. (A real CiA 402 drive would wait for the host to
+    re-enable it; this protocol has no frame for that, and a host that commands again has its
+    own supervisor to decide whether it should.)
+
+    Why a drive loop and a brake, and why these gains. Zero effort alone does not stop the arm:
+    eq. (5) has no friction, so a PHANToM with zero effort coasts at its last velocity, and the
+    tissue's force is a signal in this simulation, not a force on the plant. The loop is what a
+    drive does in quick stop: a velocity reference ramped down at the deceleration, the ramp's
+    acceleration as feedforward and a proportional velocity term,
+
+        u = [ (v_ref(t + T) - v_ref(t)) + VELOCITY_LOOP_FRACTION (v_ref(t) - v) ] / (g T),
+
+    with ``g`` the axis's acceleration per effort (``SimRobot.acceleration_per_effort``) and ``T``
+    the node's period (its last tick interval: 1 ms in the service's 1 kHz cycle, since the node
+    acts at its polls and the effort holds until the next). The feedforward gives the documented
+    deceleration; the feedback only corrects. Its gain is a tenth of the rigid-body deadbeat gain
+    because the PHANToM's cable mode (zeros at 303 rad/s, poles at 679 rad/s) has five times the
+    rigid gain above its resonance: sampled at 1 kHz, the loop on eq. (5) is stable up to about
+    0.4 of deadbeat, and at 0.1 its poles are at 0.87 (real) and 0.59, so a velocity error halves
+    in about 5 ms (for the Quanser model every fraction up to 1 is stable). A velocity loop does
+    not hold a position, and a frictionless axis would drift on its residual velocity, so at
+    standstill the brake holds (``SimRobot.engage_brake``: the world's physics steps leave a held
+    axis at rest, ``LinearAxis.hold``), as a drive engages its holding brake after a quick stop.
+    A robot that is not a ``SimRobot`` (no model gain, no brake) only gets zero efforts.
+
+    ``command_timeout_s`` and ``quick_stop_deceleration_m_s2``: ``"robot"`` (the default) takes
+    the simulated robot's own (its ``simulated:`` section, ``SimRobotConfig``: on, 10 ms, 20 m/s^2);
+    ``command_timeout_s=None`` turns the watchdog off. The watchdog arms at the first command.
     """
+
+    #: standstill: every axis slower than this (m/s) once the ramp is over (CiA 402's velocity window)
+    STANDSTILL_M_S = 1e-3
+    #: the brake engages this long after the ramp ended at the latest, whatever the velocity
+    STANDSTILL_TIMEOUT_S = 0.1
+    #: the quick stop's velocity feedback, as a fraction of the rigid-body deadbeat gain 1 / (g T)
+    VELOCITY_LOOP_FRACTION = 0.1
 
     def __init__(
         self,
@@ -297,7 +375,8 @@ class RobotNode(SimNode):
         node_id: int,
         *,
         profile: str | None = None,
-        command_timeout_s: float | None = None,
+        command_timeout_s: float | Literal["robot"] | None = "robot",
+        quick_stop_deceleration_m_s2: float | Literal["robot"] = "robot",
         **kwargs: Any,
     ) -> None:
         super().__init__(robot, bus, node_id, **kwargs)
@@ -306,12 +385,26 @@ class RobotNode(SimNode):
         self._states = [self.protocol.spec(catalog.state_frame(a, self.layout)) for a in robot.axis_names]
         commands = [catalog.command_frame(self.profile, a, self.layout) for a in robot.axis_names]
         self._efforts = [0.0] * len(commands)
-        self.command_timeout_s = command_timeout_s
+        self._sim = robot if isinstance(robot, SimRobot) else None
+        if command_timeout_s == "robot":
+            command_timeout_s = self._sim.command_timeout_s if self._sim is not None else None
+        if quick_stop_deceleration_m_s2 == "robot":
+            quick_stop_deceleration_m_s2 = self._sim.quick_stop_deceleration_m_s2 if self._sim is not None else 20.0
+        self.command_timeout_s: float | None = command_timeout_s
+        self.quick_stop_deceleration_m_s2: float = quick_stop_deceleration_m_s2
         self._last_command_s: float | None = None
+        #: "enabled" (following commands), "quick_stop" (ramping down) or "braked" (at standstill, brake on)
+        self.drive_state = "enabled"
+        self._ramp_start_s = 0.0
+        self._ramp_from_m_s: list[float] = []
+        self._last_tick_s: float | None = None
+        self._period_s = 1e-3  # the node's tick interval, until it has seen one
         self._listen({name: self._command_handler(i) for i, name in enumerate(commands)})
 
     def _command_handler(self, axis: int) -> NodeHandler:
         def on_command(frame: DecodedFrame) -> None:
+            if self.drive_state != "enabled":
+                self._resume()
             self._efforts[axis] = frame.values["Effort"]
             self._last_command_s = self.clock()
             self._apply()
@@ -324,13 +417,76 @@ class RobotNode(SimNode):
         except DeviceError:
             self.counters["command_refused"] += 1
 
-    def on_sync(self) -> None:
-        timeout = self.command_timeout_s
-        if timeout is not None and self._last_command_s is not None and any(self._efforts):
-            if self.clock() - self._last_command_s > timeout:
-                self._efforts = [0.0] * len(self._efforts)
+    def on_clock(self) -> None:
+        """The command watchdog and the quick stop, on the node's clock (see the class docstring)."""
+        now = self.clock()
+        last_tick = self._last_tick_s
+        if last_tick is not None and now <= last_tick:
+            return  # a second poll at the same instant: nothing new
+        if last_tick is not None:
+            self._period_s = now - last_tick
+        self._last_tick_s = now
+        state = self.drive_state
+        if state == "enabled":
+            timeout, last = self.command_timeout_s, self._last_command_s
+            if timeout is not None and last is not None and now - last >= timeout - 1e-9:  # 1e-9: float time
                 self.counters["command_timeout"] += 1
-                self._apply()
+                self._start_quick_stop(now)
+        elif state == "quick_stop":
+            self._quick_stop_step(now)
+
+    def _start_quick_stop(self, now: float) -> None:
+        self._efforts = [0.0] * len(self._efforts)
+        sim = self._sim
+        measured = self._sample(sim.read_state) if sim is not None else None
+        if sim is None or measured is None:
+            self._apply()  # no model, no brake (or no state): zero effort is all this drive can do
+            return
+        self.drive_state = "quick_stop"
+        self._ramp_start_s = now
+        self._ramp_from_m_s = list(measured.velocities_m_s)
+        self._quick_stop_step(now, measured)
+
+    def _ramp(self, axis: int, t_s: float) -> float:
+        """The quick stop's velocity reference of ``axis`` at ``t_s``: down at the deceleration, then 0."""
+        v0 = self._ramp_from_m_s[axis]
+        speed = abs(v0) - self.quick_stop_deceleration_m_s2 * (t_s - self._ramp_start_s)
+        return 0.0 if speed <= 0.0 else (speed if v0 > 0.0 else -speed)
+
+    def _quick_stop_step(self, now: float, measured: RobotState | None = None) -> None:
+        sim = self._sim
+        assert sim is not None
+        if measured is None:
+            measured = self._sample(sim.read_state)
+            if measured is None:
+                return
+        period = self._period_s
+        ramp_over_s = max(abs(v) for v in self._ramp_from_m_s) / self.quick_stop_deceleration_m_s2
+        over_for = now - self._ramp_start_s - ramp_over_s
+        still = all(abs(v) < self.STANDSTILL_M_S for v in measured.velocities_m_s)
+        if over_for >= 0.0 and (still or over_for >= self.STANDSTILL_TIMEOUT_S):
+            sim.engage_brake()
+            self._efforts = [0.0] * len(self._efforts)
+            self.drive_state = "braked"
+            self.counters["brake_engaged"] += 1
+            self._apply()
+            return
+        fraction = self.VELOCITY_LOOP_FRACTION
+        for i, (v, gain, limit) in enumerate(zip(measured.velocities_m_s, sim.acceleration_per_effort, sim.effort_limits)):
+            reference = self._ramp(i, now)
+            effort = ((self._ramp(i, now + period) - reference) + fraction * (reference - v)) / (gain * period)
+            self._efforts[i] = min(limit, max(-limit, effort))
+        self._apply()
+
+    def _resume(self) -> None:
+        """A command came: leave the quick stop, release the brake."""
+        if self._sim is not None and self.drive_state == "braked":
+            self._sim.release_brake()
+        self.drive_state = "enabled"
+        self.counters["command_resumed"] += 1
+
+    def on_sync(self) -> None:
+        self.on_clock()
         state = self._sample(self.robot.read_state)
         if state is None:
             return
@@ -435,8 +591,7 @@ class SimFirmware:
         for node in self.nodes:
             if node.owns_port:
                 node.port.drain()
-            node.heartbeat_if_due()
-            node.send_delayed()
+            node.tick()
 
     def close(self, *, shutdown_devices: bool = True) -> None:
         for node in self.nodes:
@@ -463,7 +618,17 @@ class FirmwareNodeConfig(BaseModel):
     node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX)
     profile: Literal["phantom", "quanser"] | None = Field(None, description="robots: the command profile; null: from the robot")
     heartbeat_period_s: float = Field(0.1, gt=0.0)
-    command_timeout_s: float | None = Field(None, gt=0.0, description="robots: the firmware's command watchdog")
+    command_timeout_s: float | Literal["robot"] | None = Field(
+        "robot", description="robots: the firmware's command watchdog (s); 'robot': the simulated robot's own; null: off")
+    quick_stop_deceleration_m_s2: float | Literal["robot"] = Field(
+        "robot", description="robots: the quick stop after a command timeout; 'robot': the simulated robot's own")
+
+    @field_validator("command_timeout_s", "quick_stop_deceleration_m_s2")
+    @classmethod
+    def _positive(cls, value: float | str | None) -> float | str | None:
+        if isinstance(value, float) and not value > 0.0:
+            raise ValueError(f"must be > 0, got {value}")
+        return value
     faults: list[FaultSpec] = Field(default_factory=list, description="injected frame and node faults (drivers.faults)")
     seed: int = Field(0, description="seeds the draws of the probabilistic faults")
 
@@ -500,7 +665,8 @@ class SimFirmwareBackend(Firmware):
             common: dict[str, Any] = {"heartbeat_period_s": node.heartbeat_period_s, "faults": node.faults, "seed": node.seed}
             if isinstance(device, Robot):
                 self.firmware.add_robot(device, bus, node.node_id, profile=node.profile,
-                                        command_timeout_s=node.command_timeout_s, **common)
+                                        command_timeout_s=node.command_timeout_s,
+                                        quick_stop_deceleration_m_s2=node.quick_stop_deceleration_m_s2, **common)
             elif isinstance(device, ForceSensor):
                 self.firmware.add_force_sensor(device, bus, node.node_id, **common)
             elif isinstance(device, MotionTracker):

@@ -218,11 +218,25 @@ class WorldConfig(BaseModel):
 
 
 class SimRobotConfig(BaseModel):
-    """Keys every simulated robot accepts. Subclasses add their model parameters."""
+    """Keys every simulated robot accepts. Subclasses add their model parameters.
+
+    ``command_timeout_s`` and ``quick_stop_deceleration_m_s2`` are the simulated drive's command
+    watchdog, what a real drive is configured with on the drive itself (CiA 402: the lost-command
+    reaction and the quick stop deceleration, 0x6085). They take effect where a firmware node runs
+    the robot behind a bus (``sim_backends.can_nodes.RobotNode``, which reads them from here: a
+    device's ``simulated:`` section is the one place to set them); in-process
+    (``--backend sim``) the controller writes to the robot directly and there is no command stream
+    to lose. After ``command_timeout_s`` without a command the drive quick-stops: it decelerates each
+    axis at ``quick_stop_deceleration_m_s2`` to standstill and holds it with its brake.
+    """
 
     model_config = ConfigDict(extra="forbid")
     axes: list[str] = Field(description="Cartesian axes this robot simulates, a subset of its own")
     workspace_m: tuple[float, ...] = Field(description="workspace extent along each of the robot's own axes, centred on the start")
+    command_timeout_s: float | None = Field(
+        0.01, gt=0.0, description="the drive's command watchdog behind a bus: ten 1 kHz cycles without a command; null: off")
+    quick_stop_deceleration_m_s2: float = Field(
+        20.0, gt=0.0, description="the drive's quick stop after a command timeout (CiA 402 0x6085), per axis")
 
     @model_validator(mode="after")
     def _axes_unique(self) -> SimRobotConfig:

@@ -243,7 +243,8 @@ def test_a_read_waits_up_to_the_receive_timeout_for_this_cycles_frames() -> None
     assert robot.port is None  # it owned its bus and closed it
 
 
-def test_node_watchdog_zeroes_efforts_when_commands_stop() -> None:
+def test_node_watchdog_stops_the_robot_when_commands_stop() -> None:
+    """The quick stop's details are in tests/test_can_watchdog.py; here, with a watchdog set on the node."""
     world, sim = _sim()
     bus = _bus("classic")
     sim["slave"].configure()
@@ -258,12 +259,13 @@ def test_node_watchdog_zeroes_efforts_when_commands_stop() -> None:
         robot.write_command(RobotCommand(0.0, (1e-5,)))
         node.poll()
         assert world.bodies["slave"].efforts == [pytest.approx(1e-5)]
-        for _ in range(4):  # SYNCs keep coming, commands do not
+        for _ in range(20):  # SYNCs keep coming, commands do not
             world.step(PERIOD_S)
             master.sync()
             node.poll()
         assert world.bodies["slave"].efforts == [0.0]
-        assert node.counters["command_timeout"] == 1
+        assert node.counters["command_timeout"] == 1 and node.counters["brake_engaged"] == 1
+        assert sim["slave"].braked and sim["slave"].read_state().velocities_m_s == (0.0,)
     finally:
         robot.shutdown()
         node.close()
