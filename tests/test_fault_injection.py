@@ -1,7 +1,9 @@
 """Each shipped fault config (configs/faults/): the paper's scenario 1 over the virtual CAN bus, a
 fault injected at 12 s in firm contact. The supervisor must detect it within the stated number of
-cycles, keep the tissue force below the limit, back the slave clear of the beating heart, and the
-run must end with its status and telemetry intact, the CLI exiting 3 and naming the fault."""
+cycles and keep the tissue force below the limit, and the run must end with its status and
+telemetry intact, the CLI exiting 3 and naming the fault. Where the slave can still be commanded
+the supervisor backs it clear of the beating heart; where its own node is silent (the worst case)
+nothing can command it, and its drive's watchdog must stop it and brake it where it is."""
 
 from __future__ import annotations
 
@@ -17,35 +19,40 @@ from teleop.cli import EXIT_SAFETY_FAULT, main
 ROOT = Path(__file__).resolve().parents[1]
 FAULT_CONFIGS = {p.stem: p for p in sorted((ROOT / "configs" / "faults").glob("*.yaml"))}
 
-#: kind -> (what the supervisor detects it as, the most cycles (1 kHz) detection may take).
-#: Frame faults are random: the bounds hold for the configs' seed and leave room for others.
+#: config stem -> (the fault kind it injects, what the supervisor detects it as, the most cycles
+#: (1 kHz) detection may take). Frame faults are random: the bounds hold for the configs' seed and
+#: leave room for others.
 EXPECTED = {
-    "drop": ("frames_lost", 20),         # more than 3 of the sensor's frames lost within 100 ms
-    "delay": ("frames_lost", 20),        # late frames overtaken by later ones: the counter jumps back
-    "corrupt": ("frames_rejected", 20),  # the first frame whose CRC fails
-    "duplicate": ("frames_lost", 60),    # more than 3 repeated counters within 100 ms
-    # the master's node goes silent: its loop runs on a frozen state for a cycle, the handle jerks,
-    # and the JR3 sees the jump before the watchdog's 5 ms are up
-    "silence": ("sensor_jump", 6),
-    "freeze": ("sensor_stuck", 51),      # 50 ms of bit-identical force in contact with the beating heart
-    "saturate": ("sensor_saturated", 1),
-    "nan": ("stale", 6),                 # NaN cannot be encoded: the node sends nothing, the data go stale
-    "bias_jump": ("sensor_jump", 1),     # 2 N in one cycle
+    "drop": ("drop", "frames_lost", 20),            # more than 3 of the sensor's frames lost within 100 ms
+    "delay": ("delay", "frames_lost", 20),          # late frames overtaken by later ones: the counter jumps back
+    "corrupt": ("corrupt", "frames_rejected", 20),  # the first frame whose CRC fails
+    "duplicate": ("duplicate", "frames_lost", 60),  # more than 3 repeated counters within 100 ms
+    # a silent node sends no state: it goes stale after the watchdog's 5 ms (the slave's own node:
+    # the worst case, nothing can command the slave; the master's: the slave backs away)
+    "silence": ("silence", "stale", 6),
+    "silence_master": ("silence", "stale", 6),
+    "freeze": ("freeze", "sensor_stuck", 51),       # 50 ms of bit-identical force in contact with the beating heart
+    "saturate": ("saturate", "sensor_saturated", 1),
+    "nan": ("nan", "stale", 6),                     # NaN cannot be encoded: the node sends nothing, the data go stale
+    "bias_jump": ("bias_jump", "sensor_jump", 1),   # 2 N in one cycle
 }
+#: configs whose slave cannot be commanded after the fault: it must end at rest, braked, not clear
+SLAVE_UNCOMMANDABLE = {"silence"}
 FORCE_LIMIT_N = 5.5
 
 
 def test_there_is_a_config_for_every_fault_kind():
     from drivers.faults import FAULT_KINDS
 
-    assert set(FAULT_CONFIGS) == set(FAULT_KINDS) == set(EXPECTED)
+    assert set(FAULT_CONFIGS) == set(EXPECTED)
+    assert {kind for kind, _, _ in EXPECTED.values()} == set(FAULT_KINDS)
 
 
-@pytest.mark.parametrize("kind", sorted(EXPECTED))
-def test_injected_fault_is_caught_and_the_slave_backs_away(kind, tmp_path, capsys):
-    code = main(["run", str(FAULT_CONFIGS[kind]), "--out", str(tmp_path), "--no-progress", "--no-plots"])
+@pytest.mark.parametrize("stem", sorted(EXPECTED))
+def test_injected_fault_is_caught_and_the_tissue_is_safe(stem, tmp_path, capsys):
+    code = main(["run", str(FAULT_CONFIGS[stem]), "--out", str(tmp_path), "--no-progress", "--no-plots"])
     err = capsys.readouterr().err
-    detected_as, max_cycles = EXPECTED[kind]
+    kind, detected_as, max_cycles = EXPECTED[stem]
     assert code == EXIT_SAFETY_FAULT, err
     assert "safety fault latched (retreat)" in err and detected_as in err
 
@@ -64,10 +71,20 @@ def test_injected_fault_is_caught_and_the_slave_backs_away(kind, tmp_path, capsy
     detected = t >= injected["detected_s"] - 1e-9
     assert np.all(state[detected] == 2) and np.all(state[t < 12.0] == 0)
 
-    # the tissue was never pushed past the limit, and the slave ends clear of the beating heart
+    # the tissue was never pushed past the limit (the simulator's true force)
     tissue = np.asarray(table["truth_tissue_force_n"])
     assert tissue.max() < FORCE_LIMIT_N
     last_second = t >= 13.0
+    if stem in SLAVE_UNCOMMANDABLE:
+        # its drive stopped it once (the command watchdog), braked it at standstill and it stayed
+        # braked: no command reached it again. (The telemetry's slave position is the last the
+        # silent node sent; the world's own is checked in tests/test_can_watchdog.py.)
+        counters = json.loads((tmp_path / "health.json").read_text())["firmware"]["counters"]
+        assert counters["slave_robot.command_timeout"] == 1 and counters["slave_robot.brake_engaged"] == 1
+        assert "slave_robot.command_resumed" not in counters
+        assert counters["slave_robot.first_injected_at_us"] == 12_000_000
+        return
+    # the slave ends clear of the beating heart
     assert np.all(tissue[last_second] == 0.0)
     slave = np.asarray(table["slave_position_x_m"])
     heart = np.asarray(table["truth_heart_position_m"])
