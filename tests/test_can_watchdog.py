@@ -13,6 +13,7 @@ from drivers import RobotCommand, create_device
 from drivers.can import BusConfig, CanMaster, CanPort, CanRobot
 from drivers.faults import FaultSpec
 from sim_backends.can_nodes import RobotNode
+from sim_backends.world import PhysicsStepListener
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 1e-3
@@ -178,7 +179,6 @@ def test_without_the_watchdog_a_frictionless_arm_coasts(rig):
 
 def test_the_slave_node_silenced_in_contact_ends_at_rest_with_the_tissue_safe():
     """configs/faults/silence.yaml, the world's own view: the slave stopped near where it was and stays."""
-    from teleop.analysis import load_telemetry
     from teleop.config import load_config
     from teleop.service import Service
 
@@ -187,14 +187,13 @@ def test_the_slave_node_silenced_in_contact_ends_at_rest_with_the_tissue_safe():
     service.start()
     plant = service.world.bodies["slave_robot"].plants[0]
     positions = []
-    step = service.world.step
 
-    def recording_step(dt: float) -> None:
-        if service.world.time_s >= 11.9995:
-            positions.append(plant.position_m)
-        step(dt)
+    class Recorder(PhysicsStepListener):  # the world's own view of the slave, once a cycle from 12 s on
+        def physics_step(self, t_s: float, on_grid: bool = True) -> None:
+            if t_s >= 11.9995 and round(t_s * 1e4) % 10 == 0:
+                positions.append(plant.position_m)
 
-    service.world.step = recording_step
+    service.world.add_physics_listener(Recorder())
     try:
         result = service.run()
     finally:
