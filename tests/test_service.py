@@ -25,7 +25,9 @@ def test_service_owns_the_device_lifecycle():
     service = Service(load_config(MVA, ["duration_s=0.01"]))
     service.build()
     devices = [service.world, *service.devices.values()]
-    assert all(d.state is DeviceState.UNCONFIGURED for d in devices)
+    # the world is configured at build (its wiring is checked there); the devices wait for start()
+    assert service.world.state is DeviceState.INACTIVE
+    assert all(d.state is DeviceState.UNCONFIGURED for d in service.devices.values())
     service.start()
     assert all(d.state is DeviceState.ACTIVE for d in devices)
     result = service.run(None)
