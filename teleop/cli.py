@@ -262,6 +262,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         service.build()
         _check_telemetry_space(service, out)
+    except RuntimeError as exc:  # a bus that will not open: the hardware, not the configuration
+        service.shutdown()
+        print(f"run failed: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
     except BaseException:
         service.shutdown()
         raise
