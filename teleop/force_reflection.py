@@ -13,49 +13,31 @@ the operator's hand therefore moves with everything the tissue does, the heartbe
 must compensate it by hand. Contact is still detected, for the record and the supervisor, but
 nothing switches.
 
-``ForceReflectionAxis`` has the attributes of ``teleop.switching.SwitchedAxis`` that the
-controller and the supervisor use (``master``, ``slave``, ``in_contact``, ``commanded_force_n``,
-``blend_weight``, ``ramp_distance_m``), so either scheme runs in the same cycle.
+``ForceReflectionAxis`` is a ``teleop.channel.Channel``, so either scheme runs in the same cycle:
+it keeps the Channel's defaults for contact (recorded only: nothing switches) and the ramp (none).
 """
 
 from __future__ import annotations
 
-import math
-
+from teleop.channel import Channel
 from teleop.impedance import Impedance, ReferenceModel
 
 
-class ForceReflectionAxis:
+class ForceReflectionAxis(Channel):
     """Master admittance driven by ``f_h - f_e / k_f``; slave reference ``k_f`` times the master's."""
-
-    __slots__ = ("master", "slave", "force_scale", "force_limit_n", "commanded_force_n", "in_contact",
-                 "blend_weight", "ramp_distance_m")
 
     def __init__(self, master_admittance: Impedance, force_scale: float, dt_s: float,
                  force_limit_n: float | None = None) -> None:
-        self.master = ReferenceModel(master_admittance, dt_s)
         # The slave's "model" is the scaled master reference; a ReferenceModel holds it so that the
-        # supervisor can read and park it as it does the switched scheme's.
-        self.slave = ReferenceModel(master_admittance, dt_s)
-        self.force_scale = force_scale
-        self.force_limit_n = math.inf if force_limit_n is None else force_limit_n
-        #: k_f f_h, capped as in the switched scheme (for the record: here the slave presses through
-        #: the position loop, and the supervisor's tissue-force limit is what bounds it)
-        self.commanded_force_n = 0.0
-        self.in_contact = False
-        self.blend_weight = 0.0
-        self.ramp_distance_m: float | None = None
-
-    def set_contact(self, in_contact: bool) -> None:
-        self.in_contact = in_contact  # recorded only: direct force reflection does not switch
-
-    def update_ramp(self, gap_m: float) -> None:
-        """No ramp in this scheme."""
+        # controller can limit and park it as it does any channel's.
+        super().__init__(ReferenceModel(master_admittance, dt_s), ReferenceModel(master_admittance, dt_s),
+                         force_scale, force_limit_n)
 
     def step(self, hand_force_n: float, tissue_force_n: float) -> tuple[float, float]:
         kf = self.force_scale
-        cap = self.force_limit_n
-        self.commanded_force_n = max(-cap, min(cap, kf * hand_force_n))
+        # k_f f_h, capped as in the switched scheme (for the record: here the slave presses through
+        # the position loop, and the supervisor's tissue-force limit is what bounds it)
+        self.capped_force(hand_force_n)
         xr_m = self.master.step(hand_force_n - tissue_force_n / kf)
         slave = self.slave
         xr_s = slave.position_m = kf * xr_m

@@ -30,6 +30,7 @@ COMPILED_SOURCES = (
     "teleop/impedance.py",
     "teleop/pid.py",
     "teleop/contact.py",
+    "teleop/channel.py",
     "teleop/switching.py",
     "teleop/force_reflection.py",
     "teleop/safety.py",

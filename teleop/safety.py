@@ -1,7 +1,11 @@
 """The safety supervisor: what it watches each cycle, the faults it detects, and the safe reaction.
 
 Each cycle the service hands the supervisor what the devices returned, before the controller uses
-it (``check``), and lets it look at the controller's references after (``after_update``). A fault
+it (``check``), and lets it look at what the controller did after (``after_update``: the
+controller's read-only ``views`` and ``clamps``, ``teleop.controller``). Every controlled axis, the
+switched one and the follow axes, gets the same checks, for both roles. The supervisor decides and
+latches; it never writes into the controller's models: while tripped it hands the controller the
+references to track (``references``, ``Controller.track``). A fault
 is a ``SafetyFault``: its kind, the device, what was seen, and when (time and cycle). The first
 one latches the supervisor until ``reset()``; later ones are logged too (once per kind and
 device), so a run's record says everything that went wrong.
@@ -12,36 +16,42 @@ Detection (``FAULT_KINDS``):
 - ``stale``: a reading older than ``staleness_limit_s`` (the watchdog: a lost node, a lost
   frame stream, a device that stopped sampling); ``node_silent``: a CAN node whose heartbeat
   has not come for ``node_silent_s``;
-- ``sensor_saturated``: a force at the sensor's rated range; ``sensor_stuck``: a force reading
-  bit-identical for ``stuck_window_s`` while it must change (the slave in contact with a beating
-  heart; the master handle moving), which noise and quantization make impossible for a live sensor;
-  ``sensor_jump``: a force reading that jumps by more than ``max_force_step_n`` in one cycle
-  (a lost tare; neither tissue nor hand moves that fast);
+- ``sensor_saturated``: a force at the sensor's rated range, on any controlled axis;
+  ``sensor_stuck``: a switched-axis force reading bit-identical for ``stuck_window_s``
+  while it must change (the slave in contact with a beating heart; the master handle moving),
+  which noise and quantization make impossible for a live sensor; ``sensor_jump``: a force reading on any controlled axis that
+  jumps by more than ``max_force_step_n`` from one check to the next (a lost tare; neither tissue
+  nor hand moves that fast);
 - ``frames_rejected``: a CAN frame that failed its CRC or did not decode; ``frames_lost``: more
   lost or repeated frames (rolling counter) than ``lost_frames_limit`` within
-  ``lost_frames_window_s``; ``bus_error``: a frame the interface refused to send;
-  ``device_fault``: a fault a device reported itself (a node in ERROR, say);
-- ``tissue_force``: a measured tissue force above ``tissue_force_limit_n``; ``workspace``: the
-  slave outside its workspace; ``reference_velocity`` / ``reference_acceleration``: a reference
-  faster than its limit (it is clamped as well); ``effort_saturated``: a PID at its output limit
-  for ``max_effort_saturated_s``.
+  ``lost_frames_window_s``;
+  ``bus_error``: a frame the interface refused to send; ``device_fault``: a fault a device
+  reported itself (a node in ERROR, say);
+- ``tissue_force``: a measured tissue force above ``tissue_force_limit_n`` (either way, on any
+  controlled axis); ``workspace``: a robot outside its workspace on a controlled axis (the master:
+  its position limits; the slave: ``slave_workspace_m`` on the switched axis, else its position
+  limits); ``reference_velocity``: a reference that the controller had to clamp at
+  ``max_reference_velocity_m_s``; ``reference_acceleration``: a reference whose velocity changed
+  faster than ``max_reference_acceleration_m_s2``; ``effort_saturated``: a PID at its output
+  limit for ``max_effort_saturated_s``.
 
 Reaction, by where the slave is when the fault latches (``SafetyState``):
 
-- out of contact: ``HOLD``. Both robots hold their reference positions; nothing moves.
+- out of contact: ``HOLD``. Both robots hold their reference positions on every axis; nothing moves.
 - in contact: ``RETREAT``. Holding is not safe there, since the heart keeps moving into the
   tool. The slave stops pushing (its reference no longer sees the operator's force) and backs
   away along the switched axis by ``retreat_distance_m`` on a minimum-jerk path in
-  ``retreat_time_s``, then holds there; the master holds.
+  ``retreat_time_s``, then holds there; it holds its follow axes; the master holds.
 - a robot whose own state is unusable (non-finite or stale) gets zero effort: without a
   measurement there is nothing to close a loop on, and a robot without effort does not push.
 
-Besides faults, the supervisor enforces limits all the time: the force commanded into the tissue,
-``k_f f_h``, is capped at ``force_limit_n`` (``teleop.switching.SwitchedAxis``); the reference
+Besides faults, limits hold all the time, applied by the controller to every channel from the
+safety configuration (``reference_limits``): the force commanded into the tissue, ``k_f f_h``,
+is capped at ``force_limit_n`` (``teleop.channel.Channel.capped_force``); the reference
 velocities are clamped at ``max_reference_velocity_m_s``; a reference position stops at its
-robot's workspace edge (the slave's ``slave_workspace_m``). So whatever the forces and however
-often contact switches, the references stay finite, inside the workspaces and below the
-velocity limit (tests/test_safety_properties.py).
+robot's workspace edge (the workspace of the ``workspace`` fault). So whatever the forces and
+however often contact switches, the references stay finite, inside the workspaces and below the
+velocity limit on every controlled axis (tests/test_safety_properties.py).
 """
 
 from __future__ import annotations
@@ -56,7 +66,7 @@ from typing import Any, Final
 
 from drivers import Device, ForceSensor, MotionTracker, Robot, RobotState, TrackedPosition, Wrench
 from teleop.config import SafetyConfig
-from teleop.controller import WRENCH_FIELD, Controller
+from teleop.controller import WRENCH_FIELD, Controller, ReferenceLimits
 
 
 FAULT_KINDS: Final = (
@@ -87,6 +97,25 @@ class SafetyFault:
         return f"{self.kind} on {self.device} at {self.time_s:.4f} s (cycle {self.cycle}): {self.message}"
 
 
+def reference_limits(config: SafetyConfig, axes: tuple[str, ...], master: Robot, slave: Robot) -> ReferenceLimits:
+    """The limits the controller holds its references to, per controlled axis (switched first):
+    the master within its position limits, the slave within ``slave_workspace_m`` on the switched
+    axis (its position limits if that is null) and its position limits on the follow axes."""
+    # getattr, not attribute access: compiled, that reads the interface's own slot, and a backend
+    # from another package may set these as class attributes or properties instead
+    master_names, slave_names = getattr(master, "axis_names"), getattr(slave, "axis_names")  # noqa: B009
+    master_limits, slave_limits = getattr(master, "position_limits_m"), getattr(slave, "position_limits_m")  # noqa: B009
+    master_m: list[tuple[float, float]] = []
+    slave_m: list[tuple[float, float]] = []
+    for i, axis in enumerate(axes):
+        lo, hi = master_limits[master_names.index(axis)]
+        master_m.append((float(lo), float(hi)))
+        workspace = config.slave_workspace_m if i == 0 and config.slave_workspace_m is not None else \
+            slave_limits[slave_names.index(axis)]
+        slave_m.append((float(workspace[0]), float(workspace[1])))
+    return ReferenceLimits(config.max_reference_velocity_m_s, master_m, slave_m)
+
+
 def minimum_jerk(progress: float) -> float:
     """0 -> 1 with zero velocity and acceleration at both ends (``10 s^3 - 15 s^4 + 6 s^5``)."""
     if progress >= 1.0:
@@ -108,29 +137,41 @@ class Supervisor:
         #: simulated world's time in a simulation, the wall clock (time.time) on hardware
         self.clock: Callable[[], float] = clock or time.time
         self.controller = controller
+        # the limits of the workspace checks are those the controller holds its references to (one
+        # source: reference_limits); a controller built without limits (a test's) gets them here
+        limits = controller.limits
+        if limits is None:
+            limits = reference_limits(config, controller.axes, master, slave)
+            controller.set_limits(limits)
         self.period_s = period_s
         self.master, self.slave = master, slave
         self.master_sensor, self.slave_sensor, self.heart_tracker = master_sensor, slave_sensor, heart_tracker
-        axis = controller.config.axis
-        self._axis = axis
+        axes = controller.axes
+        self._axes = axes
         # The devices' descriptions through getattr, not attribute access: compiled, that reads the
         # interface's own slot, and a backend from another package may set them as class
         # attributes or properties instead.
-        self._slave_axis = getattr(slave, "axis_names").index(axis)  # noqa: B009
-        self._master_axis = getattr(master, "axis_names").index(axis)  # noqa: B009
-        self._force_field = WRENCH_FIELD[axis]
-        self._master_range_n = 0.999 * getattr(master_sensor, "rated_range")[self._force_field - 1]  # noqa: B009
-        self._slave_range_n = 0.999 * getattr(slave_sensor, "rated_range")[self._force_field - 1]  # noqa: B009
-        workspace = config.slave_workspace_m or tuple(getattr(slave, "position_limits_m")[self._slave_axis])  # noqa: B009
-        self._workspace_lo, self._workspace_hi = float(workspace[0]), float(workspace[1])
-        master_limits = getattr(master, "position_limits_m")[self._master_axis]  # noqa: B009
-        self._master_lo, self._master_hi = float(master_limits[0]), float(master_limits[1])
+        master_names, slave_names = getattr(master, "axis_names"), getattr(slave, "axis_names")  # noqa: B009
+        #: per controlled axis (switched first): (master axis index, slave axis index, wrench field)
+        self._watch: tuple[tuple[int, int, int], ...] = tuple(
+            (master_names.index(a), slave_names.index(a), WRENCH_FIELD[a]) for a in axes)
+        self._slave_axis = self._watch[0][1]
+        self._master_axis = self._watch[0][0]
+        self._force_field = self._watch[0][2]
+        self._single_axis = len(axes) == 1
+        master_rated, slave_rated = getattr(master_sensor, "rated_range"), getattr(slave_sensor, "rated_range")  # noqa: B009
+        self._master_range_n = [0.999 * master_rated[field - 1] for _, _, field in self._watch]
+        self._slave_range_n = [0.999 * slave_rated[field - 1] for _, _, field in self._watch]
+        #: where each robot may be, per controlled axis: the bounds the controller holds the references to
+        self._master_bounds = list(limits.master_m)
+        self._slave_bounds = list(limits.slave_m)
         self._full_check_every = max(1, round(1.0 / (config.check_rate_hz * period_s)))
         self._next_full_check = 0
         check_period_s = period_s * self._full_check_every
-        #: consecutive full checks with a bit-identical force that make a stuck sensor
-        self._stuck_cycles = (None if config.stuck_window_s is None
-                              else max(2, math.ceil(config.stuck_window_s / check_period_s - 1e-9)))
+        #: per force sensor: the consecutive full checks with a bit-identical reading that make it stuck
+        self._stuck_checks = {sensor.name: self._stuck_check_count(sensor, check_period_s)
+                              for sensor in (slave_sensor, master_sensor)}
+        self._stuck_on = config.stuck_window_s is not None
         self._effort_cycles = max(1, math.ceil(config.max_effort_saturated_s / period_s))
         # CAN devices: their link's counters and heartbeat times are watched too
         self._devices = dict(devices or {})
@@ -147,22 +188,33 @@ class Supervisor:
         self._staleness_limit_s = config.staleness_limit_s
         self._max_force_step_n = math.inf if config.max_force_step_n is None else config.max_force_step_n
         self._tissue_force_limit_n = config.tissue_force_limit_n
-        self._max_velocity = config.max_reference_velocity_m_s
+        self._max_velocity = limits.max_velocity_m_s
         self._max_velocity_change = config.max_reference_acceleration_m_s2 * period_s
-        self._pids = controller.switched_pids
+        #: what the supervisor sees of the controller: every reference and its PID (read-only), with its robot
+        self._views = controller.views
+        self._view_robots: tuple[Robot, ...] = tuple(master if view.role == "master" else slave for view in self._views)
         self.state = SafetyState.OK
         self.faults: list[SafetyFault] = []
         self._logged: set[tuple[str, str]] = set()
         self._reset_watch()
 
+    def _stuck_check_count(self, sensor: ForceSensor, check_period_s: float) -> int | None:
+        """How many consecutive full checks with a bit-identical reading make ``sensor`` stuck (None: off)."""
+        window_s = self.config.stuck_window_s
+        if window_s is None:
+            return None
+        return max(2, math.ceil(window_s / check_period_s - 1e-9))
+
     def _reset_watch(self) -> None:
-        self._last_slave_force = math.nan
-        self._last_master_force = math.nan
+        n = len(self._axes)
+        #: per controlled axis: the forces of the previous full check (the jump check)
+        self._last_slave_forces = [math.nan] * n
+        self._last_master_forces = [math.nan] * n
         #: per force sensor: consecutive full checks with a bit-identical reading
         self._same_readings = {self.slave_sensor.name: 0, self.master_sensor.name: 0}
-        self._master_saturated = 0
-        self._slave_saturated = 0
-        self._last_master_velocity = self._last_slave_velocity = 0.0
+        #: per view (controller.views): its reference velocity at the previous cycle, cycles its PID has been saturated
+        self._last_velocities = [0.0] * len(self._views)
+        self._saturated_cycles = [0] * len(self._views)
         self._unusable: set[str] = set()
         self._hold_master_m: list[float] = []
         self._hold_slave_m: list[float] = []
@@ -181,6 +233,19 @@ class Supervisor:
         self.state_code = state.value
 
     # -- detection ----------------------------------------------------------------------------
+    def _inputs_finite(self, master: RobotState, slave: RobotState, master_wrench: Wrench, slave_wrench: Wrench,
+                       heart: TrackedPosition | None) -> bool:
+        """Whether every value the controller uses this cycle is finite (one sum: the readings are far
+        below overflow, so it is finite exactly when each of them is)."""
+        total = heart[1][0] if heart is not None else 0.0
+        if self._single_axis:
+            i_f = self._force_field
+            return math.isfinite(master_wrench[i_f] + slave_wrench[i_f] + master[1][self._master_axis]
+                                 + slave[1][self._slave_axis] + total)
+        for i_m, i_s, i_f in self._watch:
+            total += master_wrench[i_f] + slave_wrench[i_f] + master[1][i_m] + slave[1][i_s]
+        return math.isfinite(total)
+
     def check(self, t_s: float, cycle: int, master: RobotState, slave: RobotState, master_wrench: Wrench,
               slave_wrench: Wrench, heart: TrackedPosition | None) -> bool:
         """Look at this cycle's readings; latch on a fault. Returns whether the supervisor is tripped.
@@ -188,13 +253,11 @@ class Supervisor:
         Every cycle, the values the controller is about to use must be finite (so a NaN never
         enters a reference model); the full checks run at ``check_rate_hz`` at most (every cycle
         at 1 kHz, every 10th in the paper's 10 kHz simulation). Their common case is a handful of
-        comparisons: one sum is finite exactly when every value is (the readings are far below
-        overflow), the oldest timestamp says whether anything is stale, and only a failed test
-        looks closer to say which reading it was.
+        comparisons per controlled axis: one sum is finite exactly when every value is, the oldest
+        timestamp says whether anything is stale, and only a failed test looks closer to say
+        which reading it was.
         """
-        if cycle < self._next_full_check and math.isfinite(
-                master_wrench[self._force_field] + slave_wrench[self._force_field] + master[1][self._master_axis]
-                + slave[1][self._slave_axis] + (heart[1][0] if heart is not None else 0.0)):
+        if cycle < self._next_full_check and self._inputs_finite(master, slave, master_wrench, slave_wrench, heart):
             return self._state is not _OK
         self._next_full_check = cycle + self._full_check_every
         stamp_m, positions_m, velocities_m = master
@@ -208,22 +271,27 @@ class Supervisor:
         now = self.clock()
         if not math.isfinite(total) or now - oldest > self._staleness_limit_s:
             self._diagnose_readings(t_s, now, cycle, master, slave, master_wrench, slave_wrench, heart)
-        i_f = self._force_field
-        f_h = master_wrench[i_f]
-        f_e = -slave_wrench[i_f]
-        if f_e > self._tissue_force_limit_n or not -self._master_range_n < f_h < self._master_range_n or \
-                not -self._slave_range_n < f_e < self._slave_range_n:
-            self._diagnose_forces(t_s, cycle, f_h, f_e)
-        x_s = positions_s[self._slave_axis]
-        if not self._workspace_lo <= x_s <= self._workspace_hi and math.isfinite(x_s):
-            self._fault("workspace", self.slave.name, f"slave at {x_s:.4f} m along {self._axis}, outside "
-                                                      f"[{self._workspace_lo:g}, {self._workspace_hi:g}] m", t_s, cycle)
+        limit_n = self._tissue_force_limit_n
         step = self._max_force_step_n
-        if not (-step <= f_e - self._last_slave_force <= step and -step <= f_h - self._last_master_force <= step):
-            self._diagnose_steps(t_s, cycle, f_h, f_e)
-        if self._stuck_cycles is not None:
-            self._check_stuck(t_s, cycle, f_h, f_e, velocities_m[self._master_axis])
-        self._last_slave_force, self._last_master_force = f_e, f_h
+        last_e, last_h = self._last_slave_forces, self._last_master_forces
+        i = 0
+        for i_m, i_s, i_f in self._watch:
+            f_h = master_wrench[i_f]
+            f_e = -slave_wrench[i_f]
+            r_m, r_s = self._master_range_n[i], self._slave_range_n[i]
+            if not (-limit_n <= f_e <= limit_n and -r_m < f_h < r_m and -r_s < f_e < r_s):
+                self._diagnose_forces(t_s, cycle, i, f_h, f_e)
+            x_m, x_s = positions_m[i_m], positions_s[i_s]
+            lo_m, hi_m = self._master_bounds[i]
+            lo_s, hi_s = self._slave_bounds[i]
+            if not (lo_m <= x_m <= hi_m and lo_s <= x_s <= hi_s):
+                self._diagnose_positions(t_s, cycle, i, x_m, x_s)
+            if not (-step <= f_e - last_e[i] <= step and -step <= f_h - last_h[i] <= step):
+                self._diagnose_steps(t_s, cycle, i, f_h, f_e)
+            if i == 0 and self._stuck_on:
+                self._check_stuck(t_s, cycle, f_h, f_e, velocities_m[i_m])
+            last_e[i], last_h[i] = f_e, f_h
+            i += 1
         self._check_devices(t_s, now, cycle)
         return self._state is not _OK
 
@@ -242,14 +310,27 @@ class Supervisor:
                                            f"old (limit {1e3 * self._staleness_limit_s:g} ms)", t_s, cycle)
                 self._unusable.add(name)
 
-    def _diagnose_forces(self, t_s: float, cycle: int, f_h: float, f_e: float) -> None:
-        if not -self._master_range_n < f_h < self._master_range_n and math.isfinite(f_h):
-            self._fault("sensor_saturated", self.master_sensor.name, f"f_h = {f_h:.3f} N is at the rated range", t_s, cycle)
-        if not -self._slave_range_n < f_e < self._slave_range_n and math.isfinite(f_e):
-            self._fault("sensor_saturated", self.slave_sensor.name, f"f_e = {f_e:.3f} N is at the rated range", t_s, cycle)
-        if f_e > self._tissue_force_limit_n:
+    def _diagnose_forces(self, t_s: float, cycle: int, axis: int, f_h: float, f_e: float) -> None:
+        along = self._axes[axis]
+        r_m, r_s = self._master_range_n[axis], self._slave_range_n[axis]
+        if not -r_m < f_h < r_m and math.isfinite(f_h):
+            self._fault("sensor_saturated", self.master_sensor.name, f"f_h = {f_h:.3f} N along {along} is at the "
+                                                                     f"rated range", t_s, cycle)
+        if not -r_s < f_e < r_s and math.isfinite(f_e):
+            self._fault("sensor_saturated", self.slave_sensor.name, f"f_e = {f_e:.3f} N along {along} is at the "
+                                                                    f"rated range", t_s, cycle)
+        limit_n = self._tissue_force_limit_n
+        if f_e > limit_n or f_e < -limit_n:
             self._fault("tissue_force", self.slave_sensor.name,
-                        f"tissue force {f_e:.3f} N above the limit {self._tissue_force_limit_n:g} N", t_s, cycle)
+                        f"tissue force {f_e:.3f} N along {along} beyond the limit {limit_n:g} N", t_s, cycle)
+
+    def _diagnose_positions(self, t_s: float, cycle: int, axis: int, x_m: float, x_s: float) -> None:
+        along = self._axes[axis]
+        for role, robot, x, (lo, hi) in (("master", self.master, x_m, self._master_bounds[axis]),
+                                         ("slave", self.slave, x_s, self._slave_bounds[axis])):
+            if not lo <= x <= hi and math.isfinite(x):
+                self._fault("workspace", robot.name, f"{role} at {x:.4f} m along {along}, outside [{lo:g}, {hi:g}] m",
+                            t_s, cycle)
 
     def _check_devices(self, t_s: float, now: float, cycle: int) -> None:
         """What devices report about themselves: faults, CAN counters, heartbeats."""
@@ -266,25 +347,26 @@ class Supervisor:
         # The slave's force must change while it touches a beating heart; the master's while the handle moves.
         same = self._same_readings
         for sensor, symbol, value, last, must_change, when in (
-            (self.slave_sensor, "f_e", f_e, self._last_slave_force, self.controller.switched.in_contact,
+            (self.slave_sensor, "f_e", f_e, self._last_slave_forces[0], self.controller.switched.in_contact,
              "in contact with the moving heart"),
-            (self.master_sensor, "f_h", f_h, self._last_master_force,
+            (self.master_sensor, "f_h", f_h, self._last_master_forces[0],
              abs(master_speed) > self.config.stuck_min_speed_m_s, "while the handle moves"),
         ):
             if not (must_change and value == last):
                 same[sensor.name] = 0
                 continue
             same[sensor.name] += 1
-            if same[sensor.name] >= self._stuck_cycles:  # type: ignore[operator]
+            if same[sensor.name] >= self._stuck_checks[sensor.name]:  # type: ignore[operator]
                 self._fault("sensor_stuck", sensor.name, f"{symbol} has read exactly {value!r} N for "
                             f"{same[sensor.name]} checks {when}", t_s, cycle)
 
-    def _diagnose_steps(self, t_s: float, cycle: int, f_h: float, f_e: float) -> None:
+    def _diagnose_steps(self, t_s: float, cycle: int, axis: int, f_h: float, f_e: float) -> None:
         # the first cycle, and a reading after a non-finite one, have nothing finite to compare with
-        for sensor, value, last in ((self.slave_sensor, f_e, self._last_slave_force), (self.master_sensor, f_h, self._last_master_force)):
+        for sensor, value, last in ((self.slave_sensor, f_e, self._last_slave_forces[axis]),
+                                    (self.master_sensor, f_h, self._last_master_forces[axis])):
             if math.isfinite(value) and math.isfinite(last) and abs(value - last) > self._max_force_step_n:
-                self._fault("sensor_jump", sensor.name, f"force went from {last:.3f} N to {value:.3f} N in one cycle "
-                            f"(limit {self._max_force_step_n:g} N)", t_s, cycle)
+                self._fault("sensor_jump", sensor.name, f"force along {self._axes[axis]} went from {last:.3f} N to "
+                            f"{value:.3f} N in one check (limit {self._max_force_step_n:g} N)", t_s, cycle)
 
     def _check_can(self, t_s: float, now: float, cycle: int) -> None:
         cfg = self.config
@@ -319,49 +401,40 @@ class Supervisor:
                     self._fault("bus_error", f"bus {bus}", f"{errors} SYNC frame(s) refused by the interface", t_s, cycle)
 
     def after_update(self, t_s: float, cycle: int) -> None:
-        """After the controller: the switched axis's reference velocities (clamped at their limit) and
-        accelerations, and how long each PID has been at its output limit."""
-        switched = self.controller.switched
-        master_model, slave_model = switched.master, switched.slave
-        if not (self._master_lo <= master_model.position_m <= self._master_hi
-                and self._workspace_lo <= slave_model.position_m <= self._workspace_hi):
-            self._hold_in_workspace(master_model, self._master_lo, self._master_hi)
-            self._hold_in_workspace(slave_model, self._workspace_lo, self._workspace_hi)
-        v_m, v_s = master_model.velocity_m_s, slave_model.velocity_m_s
-        v_max = self._max_velocity
-        if not (-v_max <= v_m <= v_max and -v_max <= v_s <= v_max):
-            for role, model, robot in (("master", switched.master, self.master), ("slave", switched.slave, self.slave)):
-                v = model.velocity_m_s
-                if not -v_max <= v <= v_max:
-                    self._fault("reference_velocity", robot.name, f"{role} reference velocity {v:.4f} m/s beyond "
-                                f"{v_max:g} m/s (clamped)", t_s, cycle)
-                    model.velocity_m_s = v_max if v > 0 else -v_max
-            v_m, v_s = switched.master.velocity_m_s, switched.slave.velocity_m_s
+        """After the controller: the limits it had to apply (a clamped velocity is a fault), every
+        reference's acceleration, and how long each PID has been at its output limit."""
+        controller = self.controller
+        if controller.clamps:
+            self._diagnose_clamps(t_s, cycle)
         dv_max = self._max_velocity_change
-        dv_m, dv_s = v_m - self._last_master_velocity, v_s - self._last_slave_velocity
-        if not (-dv_max <= dv_m <= dv_max and -dv_max <= dv_s <= dv_max) and cycle > 0:
-            for role, dv, robot in (("master", dv_m, self.master), ("slave", dv_s, self.slave)):
-                if not -dv_max <= dv <= dv_max:
-                    self._fault("reference_acceleration", robot.name, f"{role} reference acceleration {dv / self.period_s:.1f} "
-                                f"m/s^2 beyond {self.config.max_reference_acceleration_m_s2:g} m/s^2", t_s, cycle)
-        self._last_master_velocity, self._last_slave_velocity = v_m, v_s
-        pid_m, pid_s = self._pids
-        if pid_m.saturated or pid_s.saturated or self._master_saturated or self._slave_saturated:
-            self._master_saturated = self._master_saturated + 1 if pid_m.saturated else 0
-            self._slave_saturated = self._slave_saturated + 1 if pid_s.saturated else 0
-            for role, count, robot in (("master", self._master_saturated, self.master),
-                                       ("slave", self._slave_saturated, self.slave)):
+        last_velocities, saturated = self._last_velocities, self._saturated_cycles
+        i = 0
+        for view in self._views:
+            v = view.velocity_m_s
+            dv = v - last_velocities[i]
+            last_velocities[i] = v
+            if not -dv_max <= dv <= dv_max and cycle > 0:
+                self._fault("reference_acceleration", self._view_robots[i].name,
+                            f"{view.role} reference acceleration {dv / self.period_s:.1f} m/s^2 along {view.axis} "
+                            f"beyond {self.config.max_reference_acceleration_m_s2:g} m/s^2", t_s, cycle)
+            if view.effort_saturated:
+                count = saturated[i] = saturated[i] + 1
                 if count >= self._effort_cycles:
-                    self._fault("effort_saturated", robot.name, f"the {role} PID has been at its output limit for "
+                    self._fault("effort_saturated", self._view_robots[i].name,
+                                f"the {view.role} PID along {view.axis} has been at its output limit for "
                                 f"{1e3 * count * self.period_s:.1f} ms", t_s, cycle)
+            elif saturated[i]:
+                saturated[i] = 0
+            i += 1
 
-    def _hold_in_workspace(self, model: Any, lo: float, hi: float) -> None:
-        """A reference never leaves its robot's workspace: at the edge it stops (a limit, not a fault)."""
-        x = model.position_m
-        if x > hi or x < lo:
-            model.position_m = hi if x > hi else lo
-            if (model.velocity_m_s > 0.0) == (x > hi):
-                model.velocity_m_s = 0.0
+    def _diagnose_clamps(self, t_s: float, cycle: int) -> None:
+        # a reference stopped at the workspace edge is a limit, not a fault (the robot's measured
+        # position is checked); a velocity the controller had to clamp is one
+        for clamp in self.controller.clamps:
+            if clamp.kind == "velocity":
+                robot = self.master if clamp.role == "master" else self.slave
+                self._fault("reference_velocity", robot.name, f"{clamp.role} reference velocity {clamp.value:.4f} m/s "
+                            f"along {clamp.axis} beyond {self._max_velocity:g} m/s (clamped)", t_s, cycle)
 
     # -- reaction -----------------------------------------------------------------------------
     def _fault(self, kind: str, device: str, message: str, t_s: float, cycle: int) -> None:

@@ -35,7 +35,7 @@ from drivers.faults import FaultSpec
 from teleop.config import LoadedConfig
 from teleop.controller import Controller
 from teleop.loop import ControlLoop
-from teleop.safety import SafetyFault, Supervisor
+from teleop.safety import SafetyFault, Supervisor, reference_limits
 from teleop.telemetry import TelemetryWriter
 
 
@@ -98,8 +98,10 @@ class Service:
         self.slave_sensor: ForceSensor = self._role(roles.slave_sensor, ForceSensor)
         self.heart_tracker: MotionTracker | None = self._role(roles.heart_tracker, MotionTracker) if roles.heart_tracker else None
         safety = run.safety
+        axes = (run.controller.axis, *run.controller.follow_axes)
         self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names,
-                                     force_limit_n=safety.force_limit_n if safety.enabled else None)
+                                     force_limit_n=safety.force_limit_n if safety.enabled else None,
+                                     limits=reference_limits(safety, axes, self.master, self.slave) if safety.enabled else None)
 
     def _build_firmware(self, names: list[str], buses: dict[str, BusConfig], device_configs: dict[str, BaseModel],
                         resources: dict[str, Any]) -> Firmware:

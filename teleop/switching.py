@@ -18,35 +18,25 @@ The master and slave reference models of one axis, and what happens at a contact
 
 from __future__ import annotations
 
-import math
 from typing import Final
 
+from teleop.channel import Channel
 from teleop.impedance import Impedance, ReferenceModel, blend
 
 _BLEND_STEPS: Final = 1000
 
 
-class SwitchedAxis:
-    """Master and slave reference models of the axis the heart moves along."""
-
-    __slots__ = ("master", "slave", "force_scale", "force_limit_n", "commanded_force_n", "z_m1", "z_m2", "z_s1", "z_s2", "in_contact",
-                 "ramp_distance_m", "ramp_rate", "blend_weight", "_ramp_progress", "_master_ramp_anchor", "_slave_ramp_anchor")
+class SwitchedAxis(Channel):
+    """Master and slave reference models of the axis the heart moves along (a ``teleop.channel.Channel``)."""
 
     def __init__(self, z_m1: Impedance, z_m2: Impedance, z_s1: Impedance, z_s2: Impedance, force_scale: float,
                  dt_s: float, ramp_distance_m: float | None = None, ramp_time_s: float | None = None,
                  force_limit_n: float | None = None) -> None:
+        super().__init__(ReferenceModel(z_m1, dt_s), ReferenceModel(z_s1, dt_s), force_scale, force_limit_n)
         self.z_m1, self.z_m2, self.z_s1, self.z_s2 = z_m1, z_m2, z_s1, z_s2
-        self.force_scale = force_scale
-        #: cap on the force commanded into the tissue, |k_f f_h| (the safety limit; inf: none)
-        self.force_limit_n = math.inf if force_limit_n is None else force_limit_n
-        #: the force last commanded into the tissue, k_f f_h after the cap (N)
-        self.commanded_force_n = 0.0
-        self.master = ReferenceModel(z_m1, dt_s)
-        self.slave = ReferenceModel(z_s1, dt_s)
-        self.in_contact = False
         self.ramp_distance_m = ramp_distance_m
         self.ramp_rate = dt_s / ramp_time_s if ramp_time_s else 0.0
-        self.blend_weight = 0.0  # the blend applied to the models, in steps of 1/_BLEND_STEPS
+        # blend_weight (Channel): the blend applied to the models, in steps of 1/_BLEND_STEPS
         self._ramp_progress = 0.0  # the exact ramp position, 0..1
         self._master_ramp_anchor = 0.0
         self._slave_ramp_anchor = 0.0
@@ -99,14 +89,20 @@ class SwitchedAxis:
         """Eqs. (1)-(2) for one period: the master sees f_h only; the slave k_f f_h - f_e in contact,
         with k_f f_h capped at ``force_limit_n``."""
         xr_m = self.master.step(hand_force_n)
-        slave_input = self.force_scale * hand_force_n
-        cap = self.force_limit_n
-        if slave_input > cap:
-            slave_input = cap
-        elif slave_input < -cap:
-            slave_input = -cap
-        self.commanded_force_n = slave_input
+        slave_input = self.capped_force(hand_force_n)
         if self.in_contact:
             slave_input -= tissue_force_n
         xr_s = self.slave.step(slave_input)
         return xr_m, xr_s
+
+
+class FollowAxis(Channel):
+    """An axis of the switched scheme without switching (``follow_axes``): the slave follows the
+    master through the no-contact models, pressing with ``k_f f_h`` capped as on the switched axis."""
+
+    def __init__(self, z_m1: Impedance, z_s1: Impedance, force_scale: float, dt_s: float,
+                 force_limit_n: float | None = None) -> None:
+        super().__init__(ReferenceModel(z_m1, dt_s), ReferenceModel(z_s1, dt_s), force_scale, force_limit_n)
+
+    def step(self, hand_force_n: float, tissue_force_n: float) -> tuple[float, float]:
+        return self.master.step(hand_force_n), self.slave.step(self.capped_force(hand_force_n))

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.can.bus import BusConfig
 from drivers.faults import FaultSpec
 from teleop.impedance import Impedance, derive
+from teleop.schemes import SCHEMES
 
 
 class Strict(BaseModel):
@@ -86,8 +87,9 @@ class Roles(Strict):
 class ControllerConfig(Strict):
     rate_hz: float = Field(gt=0.0)
     force_scale: float = Field(gt=0.0, description="k_f")
-    scheme: Literal["switched_impedance", "direct_force_reflection"] = Field(
-        "switched_impedance", description="the paper's scheme, or the baseline it is compared with (teleop.force_reflection)")
+    scheme: str = Field(
+        "switched_impedance", description="the control scheme, a name in teleop.schemes.SCHEMES: 'switched_impedance' "
+                                          "(the paper's), or 'direct_force_reflection' (the baseline it is compared with)")
     force_reflection: ForceReflectionSpec = Field(default_factory=ForceReflectionSpec)
     axis: str = Field("x", pattern="^[xyz]$", description="the axis the heart moves along: switched impedance")
     follow_axes: list[str] = Field(default_factory=list, description="other axes: slave follows master")
@@ -98,13 +100,20 @@ class ControllerConfig(Strict):
     ramp: RampSpec | None = None
     tare_sensors: bool = True
 
+    @field_validator("scheme")
+    @classmethod
+    def _known_scheme(cls, scheme: str) -> str:
+        if scheme not in SCHEMES:
+            raise ValueError(f"unknown scheme {scheme!r}; known: {', '.join(sorted(SCHEMES))}")
+        return scheme
+
     @model_validator(mode="after")
     def _axes(self) -> ControllerConfig:
         if self.axis in self.follow_axes:
             raise ValueError(f"follow_axes must not contain the switched axis {self.axis!r}")
-        if self.scheme == "direct_force_reflection" and self.ramp is not None:
+        if self.ramp is not None and not SCHEMES[self.scheme].has_ramp:
             raise ValueError("ramp: the impedance ramp belongs to the switched-impedance scheme; "
-                             "remove it for scheme 'direct_force_reflection'")
+                             f"remove it for scheme {self.scheme!r}")
         if self.contact_detection.method == "position" and self.roles.heart_tracker is None:
             raise ValueError("contact_detection.method 'position' needs roles.heart_tracker")
         return self
