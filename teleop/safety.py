@@ -17,14 +17,16 @@ Detection (``FAULT_KINDS``):
   frame stream, a device that stopped sampling); ``node_silent``: a CAN node whose heartbeat
   has not come for ``node_silent_s``;
 - ``sensor_saturated``: a force at the sensor's rated range, on any controlled axis;
-  ``sensor_stuck``: a switched-axis force reading bit-identical for ``stuck_window_s``
+  ``sensor_stuck``: a switched-axis force reading bit-identical for ``stuck_window_s`` of checks
+  (stretched to as many of the sensor's own sample periods if it samples slower than the checks)
   while it must change (the slave in contact with a beating heart; the master handle moving),
-  which noise and quantization make impossible for a live sensor; ``sensor_jump``: a force reading on any controlled axis that
+  which noise and quantization make improbable for a live sensor (the estimate is at
+  ``SafetyConfig.stuck_window_s``); ``sensor_jump``: a force reading on any controlled axis that
   jumps by more than ``max_force_step_n`` from one check to the next (a lost tare; neither tissue
   nor hand moves that fast);
 - ``frames_rejected``: a CAN frame that failed its CRC or did not decode; ``frames_lost``: more
-  lost or repeated frames (rolling counter) than ``lost_frames_limit`` within
-  ``lost_frames_window_s``;
+  frames lost (no reply to the latest SYNC when the proxy read, ``rx_no_reply``) or repeated
+  (rolling counter, ``rx_repeated``) than ``lost_frames_limit`` within ``lost_frames_window_s``;
   ``bus_error``: a frame the interface refused to send; ``device_fault``: a fault a device
   reported itself (a node in ERROR, say);
 - ``tissue_force``: a measured tissue force above ``tissue_force_limit_n`` (either way, on any
@@ -199,11 +201,21 @@ class Supervisor:
         self._reset_watch()
 
     def _stuck_check_count(self, sensor: ForceSensor, check_period_s: float) -> int | None:
-        """How many consecutive full checks with a bit-identical reading make ``sensor`` stuck (None: off)."""
+        """How many consecutive full checks with a bit-identical reading make ``sensor`` stuck (None: off).
+
+        ``stuck_window_s`` of checks, at least 2 comparisons. Identical readings mean frozen only
+        across the sensor's own sample periods: a sensor slower than the checks repeats each sample
+        for several checks. So the count is stretched by the checks per sample period (the
+        stride): a run of ``n * stride`` identical checks spans at least ``n`` sample periods,
+        ``n`` identical sample-to-sample comparisons, as ``n`` checks do for a fast sensor.
+        """
         window_s = self.config.stuck_window_s
         if window_s is None:
             return None
-        return max(2, math.ceil(window_s / check_period_s - 1e-9))
+        comparisons = max(2, math.ceil(window_s / check_period_s - 1e-9))
+        rate = getattr(sensor, "sample_rate_hz", None)
+        stride = 1 if not rate or rate <= 0.0 else max(1, math.ceil(1.0 / (rate * check_period_s) - 1e-9))
+        return comparisons * stride
 
     def _reset_watch(self) -> None:
         n = len(self._axes)
@@ -377,7 +389,10 @@ class Supervisor:
                 self._fault("frames_rejected", name, f"{bad - self._bad_frames_seen[name]} frame(s) failed the CRC or "
                                                      f"did not decode ({bad} so far)", t_s, cycle)
                 self._bad_frames_seen[name] = bad
-            lost = counters.get("rx_missing", 0) + counters.get("rx_repeated", 0)
+            # lost: no reply to the latest SYNC when the proxy read (counted in that cycle; a
+            # counter jump, rx_missing, would say so only when a later frame comes); repeated: the
+            # same rolling counter again
+            lost = counters.get("rx_no_reply", 0) + counters.get("rx_repeated", 0)
             if lost != self._lost_frames_seen[name]:
                 times = self._lost_frame_times
                 times.extend([t_s] * (lost - self._lost_frames_seen[name]))

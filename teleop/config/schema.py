@@ -140,14 +140,28 @@ class SafetyConfig(Strict):
         2000.0, gt=0.0, description="the light contact model reacts hard to force noise: the paper scenarios peak near 400 m/s^2")
     max_effort_saturated_s: float = Field(0.05, gt=0.0, description="a PID at its output limit this long is a fault")
     staleness_limit_s: float = Field(0.005, gt=0.0, description="a reading older than this is a fault (the watchdog)")
+    # 8 ms: a frozen sensor is caught within 10 cycles at 1 kHz. False alarms: a live sensor's
+    # output noise (variance 0.005 N^2, sigma 0.071 N, white at its sample rate) quantized at its
+    # resolution (q = 1/160 N for the ATI Gamma, 111/16384 N for the JR3) makes k + 1 bit-identical
+    # readings from independent samples (k identical comparisons) improbable: with the true force
+    # still (the worst case), P = sum over counts of P(count)^(k+1) ~ (q / (sigma sqrt(2 pi)))^k / sqrt(k + 1).
+    # q / (sigma sqrt(2 pi)) is 0.035 (ATI) and 0.038 (JR3); with k = 8 comparisons, P is 8e-13
+    # (ATI) and 1.5e-12 (JR3) per check: 3e-6 and 5e-6 per hour of checks at 1 kHz (one in 200,000 h).
+    # tests/test_safety_detection.py checks the estimate against quantized noise and against long
+    # fault-free runs. The supervisor compares readings a sensor sample period apart, so a sensor
+    # slower than the checks needs k sample periods, not k checks (Supervisor._stuck_stride).
     stuck_window_s: float | None = Field(
-        0.05, gt=0.0, description="a force reading bit-identical this long while it must change (slave in contact with "
-                                  "the beating heart, master handle moving) is a stuck sensor; null: off")
+        0.008, gt=0.0, description="a force reading bit-identical over this many seconds of checks (at least 2 "
+                                   "comparisons, each a sensor sample period apart) while it must change (slave in "
+                                   "contact with the beating heart, master handle moving) is a stuck sensor; null: off")
     stuck_min_speed_m_s: float = Field(0.002, ge=0.0, description="the master handle speed above which its force must change")
     max_force_step_n: float | None = Field(
         1.0, gt=0.0, description="a force reading that jumps more than this from one cycle to the next is a sensor fault "
                                  "(a lost tare, a glitch): the tissue and the hand cannot move that fast; null: off")
-    lost_frames_limit: int = Field(3, ge=0, description="more CAN frames lost or repeated than this within lost_frames_window_s is a fault")
+    lost_frames_limit: int = Field(
+        0, ge=0, description="more CAN frames lost (no reply to the latest SYNC when read) or repeated (rolling counter) "
+                             "than this within lost_frames_window_s is a fault. 0: the first one is; a fault-free bus "
+                             "(the virtual one) never loses one, and a lab on a noisy bus may raise it")
     lost_frames_window_s: float = Field(0.1, gt=0.0)
     node_silent_s: float = Field(0.3, gt=0.0, description="a CAN node whose heartbeat has not come for this long is silent")
     retreat_distance_m: float = Field(
