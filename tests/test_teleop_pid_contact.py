@@ -130,3 +130,47 @@ def test_a_pd_loop_has_no_spurious_root_at_one_and_matches_a_simulation():
     # (windows early enough that the error stays far above the double-precision floor)
     decay = max(errors[300:400]) / max(errors[100:200])
     assert decay == pytest.approx(radius ** 200, rel=0.5)
+
+
+# -- anti-windup and the integral limit on both sides -------------------------------------------------
+errors = st.lists(st.floats(-100.0, 100.0, allow_nan=False), min_size=1, max_size=300)
+
+
+@settings(max_examples=200, deadline=None)
+@given(errors=errors, kp=st.floats(0.0, 10.0), ki=st.floats(0.0, 100.0), kd=st.floats(0.0, 1.0),
+       limit=st.floats(0.01, 10.0), integral_limit=st.one_of(st.none(), st.floats(1e-3, 10.0)))
+def test_the_pid_is_odd_an_error_mirrored_gives_the_output_mirrored(errors, kp, ki, kd, limit, integral_limit):
+    """The discretized PID with its saturation, anti-windup and integral limit has no preferred
+    sign: whatever one side does, the other does mirrored."""
+    pid, mirrored = (PID(kp, ki, kd, 1e-3, limit, integral_limit) for _ in range(2))
+    for e in errors:
+        assert mirrored.step(-e) == -pid.step(e)
+        assert mirrored.integral == -pid.integral and mirrored.saturated == pid.saturated
+
+
+@settings(max_examples=200, deadline=None)
+@given(errors=errors, ki=st.floats(0.1, 100.0), integral_limit=st.one_of(st.none(), st.floats(1e-3, 10.0)),
+       limit=st.floats(0.01, 1e6))
+def test_the_integral_never_leaves_its_limit(errors, ki, integral_limit, limit):
+    pid = PID(1.0, ki, 0.0, 1e-3, limit, integral_limit)
+    bound = integral_limit if integral_limit is not None else limit / ki  # default: the integral alone gives the full output
+    for e in errors:
+        pid.step(e)
+        assert abs(pid.integral) <= bound
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_pid_output_saturates_and_integral_does_not_wind_up_on_either_side(sign):
+    pid = PID(kp=1.0, ki=10.0, kd=0.0, dt_s=1e-3, output_limit=1.0, integral_limit=100.0)
+    for _ in range(5000):
+        assert abs(pid.step(sign * 50.0)) <= 1.0
+    assert pid.saturated and abs(pid.integral) < 0.01  # frozen at its first saturated value
+    assert sign * pid.step(-sign * 0.5) < 0.0  # the error reverses: the output leaves saturation at once
+
+
+def test_the_integral_limit_holds_while_the_output_is_not_saturated():
+    pid = PID(kp=0.0, ki=1.0, kd=0.0, dt_s=1e-3, output_limit=1e9, integral_limit=0.05)
+    for e in (1.0, -1.0):
+        for _ in range(1000):  # 1 s of unit error: a free integral would reach +-1
+            pid.step(e)
+        assert pid.integral == e * 0.05 and not pid.saturated

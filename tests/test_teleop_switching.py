@@ -1,8 +1,10 @@
 """Switching between the no-contact and contact impedances: x_ini reset and bumplessness."""
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from teleop.impedance import derive
+from teleop.impedance import blend, derive
 from teleop.switching import SwitchedAxis
 
 Z_M1, Z_M2 = derive(10, 1, 0.7), derive(200, 1, 0.7)
@@ -85,3 +87,80 @@ def test_ramp_raises_impedances_near_the_heart_and_releases_them_away(ramp_time_
     for _ in range(2 * steps):
         axis.update_ramp(0.01)
     assert axis.blend_weight == 0.0
+
+
+# -- the ramp's claims: bumpless at its start, the documented blend, reaching Z_m2 ---------------------
+def _spring_force(model, x: float) -> float:
+    """The force the model's spring exerts at position x (eq. 1: k (x - x_ini))."""
+    return model.impedance.stiffness_n_per_m * (x - model.anchor_m)
+
+
+@settings(max_examples=100, deadline=None)
+@given(weight=st.floats(0.0, 1.0), k1=st.floats(1.0, 500.0), k2=st.floats(1.0, 500.0),
+       wn1=st.floats(0.5, 60.0), wn2=st.floats(0.5, 60.0), zeta1=st.floats(0.1, 2.0), zeta2=st.floats(0.1, 2.0))
+def test_the_blend_moves_stiffness_and_damping_ratio_linearly_and_natural_frequency_geometrically(
+        weight, k1, k2, wn1, wn2, zeta1, zeta2):
+    free, contact = derive(k1, wn1, zeta1), derive(k2, wn2, zeta2)
+    mixed = blend(free, contact, weight)
+    assert mixed.stiffness_n_per_m == pytest.approx((1 - weight) * k1 + weight * k2, rel=1e-12)
+    assert mixed.damping_ratio == pytest.approx((1 - weight) * zeta1 + weight * zeta2, rel=1e-9)
+    assert mixed.natural_frequency_rad_s == pytest.approx(wn1 ** (1 - weight) * wn2**weight, rel=1e-9)
+    for end, expected in ((0.0, free), (1.0, contact)):
+        at_end = blend(free, contact, end)
+        assert (at_end.mass_kg, at_end.damping_ns_per_m, at_end.stiffness_n_per_m) == pytest.approx(
+            (expected.mass_kg, expected.damping_ns_per_m, expected.stiffness_n_per_m), rel=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(push=st.lists(st.floats(-3.0, 3.0), min_size=1, max_size=300), ramp_steps=st.integers(1, 400),
+       gaps=st.lists(st.booleans(), min_size=1, max_size=600))
+def test_the_ramp_is_bumpless_and_its_springs_are_the_documented_blend(push, ramp_steps, gaps):
+    """Whatever the models' state when the ramp starts and however the slave nears and leaves the
+    heart: the blend moves by at most one ramp increment per cycle from 0; each model's spring is
+    (1 - w) k1 (x - 0) + w k_m2 (x - anchor), the anchor being where the model was when the rise
+    began (so at its start the spring force changes by w k1 x only: no step); positions and
+    velocities carry over."""
+    axis = _axis(ramp_distance_m=0.002, ramp_time_s=ramp_steps * DT)
+    for f in push:  # the models anywhere, moving: the ramp may start in any state
+        axis.step(f, 0.0)
+    step = 1.0 / ramp_steps
+    anchors = None
+    for near in gaps:
+        w0 = axis.blend_weight
+        states = [(m.position_m, m.velocity_m_s) for m in (axis.master, axis.slave)]
+        forces = [_spring_force(m, m.position_m) for m in (axis.master, axis.slave)]
+        axis.update_ramp(0.001 if near else 0.01)
+        w = axis.blend_weight
+        assert abs(w - w0) <= step + 1e-3 + 1e-12  # the ramp's increment, rounded to the blend's 1/1000 steps
+        assert [(m.position_m, m.velocity_m_s) for m in (axis.master, axis.slave)] == states  # state carries over
+        if w0 == 0.0 and w > 0.0:
+            anchors = states[0][0], states[1][0]
+        if w > 0.0:
+            for model, z_free, anchor, force_before in zip((axis.master, axis.slave), (Z_M1, Z_S1), anchors, forces):
+                x = model.position_m
+                expected = (1 - w) * z_free.stiffness_n_per_m * x + w * Z_M2.stiffness_n_per_m * (x - anchor)
+                assert _spring_force(model, x) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+                if w0 == 0.0:  # at the start: only the free spring's share w k1 x is gone
+                    assert abs(_spring_force(model, x) - force_before) <= w * z_free.stiffness_n_per_m * abs(x) \
+                        + w * Z_M2.stiffness_n_per_m * abs(x - anchor) + 1e-12
+                    assert x == anchor
+        axis.step(0.5, 0.0)
+
+
+def test_the_ramp_reaches_the_masters_contact_impedance_on_both_models_and_holds_it_into_contact():
+    axis = _axis(ramp_distance_m=0.002, ramp_time_s=0.05)
+    for _ in range(1000):
+        axis.step(1.0, 0.0)
+    start = axis.master.position_m, axis.slave.position_m
+    for _ in range(round(0.05 / DT) + 1):
+        axis.update_ramp(0.001)
+        axis.step(1.0, 0.0)
+    assert axis.blend_weight == 1.0
+    for model, anchor in zip((axis.master, axis.slave), start):
+        z = model.impedance
+        assert (z.mass_kg, z.damping_ns_per_m, z.stiffness_n_per_m) == pytest.approx(
+            (Z_M2.mass_kg, Z_M2.damping_ns_per_m, Z_M2.stiffness_n_per_m), rel=1e-9)
+        assert model.anchor_m == pytest.approx(anchor, rel=1e-12)  # anchored where the rise began
+    master_impedance = axis.master.impedance
+    axis.set_contact(True)  # the master keeps the ramped Z_m2 and its anchor; the slave switches to Z_s2
+    assert axis.master.impedance is master_impedance and axis.slave.impedance == Z_S2
