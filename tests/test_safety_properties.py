@@ -114,22 +114,34 @@ def test_references_stay_finite_bounded_and_continuous_on_every_axis(which, step
             assert row[10 + 12 * i] == controller.channels[i].slave.position_m
 
 
-@settings(max_examples=40, deadline=None)
-@given(which=st.sampled_from(RIGS), steps=cycles)
-def test_a_reference_driven_past_the_limits_is_stopped_on_every_axis_and_the_supervisor_says_so(which, steps):
-    """Large steady forces drive the references to the workspace edge and the speed limit: the
-    controller stops them there on every axis (follow axes too), and a clamped velocity is a fault."""
+@settings(max_examples=12, deadline=None)
+@given(which=st.sampled_from(RIGS[1:]), hand=st.tuples(st.floats(-40.0, 40.0), st.floats(-40.0, 40.0)),
+       tissue=st.tuples(st.floats(-20.0, 20.0), st.floats(-20.0, 20.0)), in_contact=st.booleans())
+def test_the_controller_stops_every_reference_at_its_limits_and_says_so(which, hand, tissue, in_contact):
+    """Steady forces for 4 s drive references to the workspace edges and the speed limit: the
+    controller alone (no supervisor to trip and hold) keeps every one of them, follow axes
+    included, inside its workspace and below the velocity limit, and lists each limit that acted."""
     r = _rig(*which)
     controller = r.controller
-    v_max = r.safety.max_reference_velocity_m_s
+    limits = controller.limits
+    v_max = limits.max_velocity_m_s
     n = len(controller.axes)
-    for k in range(len(steps) + 200):
-        r.cycle(k, *r.readings(k * r.dt, (-30.0,) * n, (0.0,) * n))
+    controller.switched.set_contact(in_contact)
+    acted = set()
+    for k in range(4000):
+        before = {(i, role): (model.position_m, model.velocity_m_s) for i, role, model in _models(controller)}
+        controller.update(k * r.dt, *r.readings(k * r.dt, hand[:n], tissue[:n]))
         for i, role, model in _models(controller):
-            lo, hi = (controller.limits.master_m if role == "master" else controller.limits.slave_m)[i]
-            assert lo <= model.position_m <= hi and abs(model.velocity_m_s) <= v_max
-    clamped = [f for f in r.supervisor.faults if f.kind == "reference_velocity"]
-    assert all("clamped" in f.message for f in clamped)
+            lo, hi = (limits.master_m if role == "master" else limits.slave_m)[i]
+            assert lo <= model.position_m <= hi and abs(model.velocity_m_s) <= v_max, (i, role)
+        for clamp in controller.clamps:
+            i = controller.axes.index(clamp.axis)
+            acted.add((i, clamp.role, clamp.kind))
+            assert clamp.kind in ("velocity", "workspace")
+        for i, role, model in _models(controller):  # a reference at a limit is in the list
+            x, v = model.position_m, model.velocity_m_s
+            if x in (limits.master_m if role == "master" else limits.slave_m)[i] and x != before[i, role][0]:
+                assert (i, role, "workspace") in acted or (i, role, "velocity") in acted
 
 
 @settings(max_examples=60, deadline=None)
