@@ -68,7 +68,7 @@ from typing import Any, Final
 
 from drivers import Device, ForceSensor, MotionTracker, Robot, RobotState, TrackedPosition, Wrench
 from teleop.config import SafetyConfig
-from teleop.controller import WRENCH_FIELD, Controller, ReferenceLimits
+from teleop.controller import WRENCH_FIELD, Controller, ReferenceLimits, ReferenceView
 
 
 FAULT_KINDS: Final = (
@@ -125,6 +125,19 @@ def minimum_jerk(progress: float) -> float:
     if progress <= 0.0:
         return 0.0
     return progress**3 * (10.0 + progress * (-15.0 + 6.0 * progress))
+
+
+class _Watched:
+    """One reference the supervisor watches (a ``teleop.controller.ReferenceView``), its robot, and what
+    the watch remembers of it: native attributes, not lists of floats, which would box a float per cycle."""
+
+    def __init__(self, view: ReferenceView, robot: Robot) -> None:
+        self.view = view
+        self.robot = robot
+        #: its velocity at the previous cycle, m/s (the acceleration check)
+        self.last_velocity_m_s = 0.0
+        #: consecutive cycles its PID has been at its output limit
+        self.saturated_cycles = 0
 
 
 class Supervisor:
@@ -193,8 +206,7 @@ class Supervisor:
         self._max_velocity = limits.max_velocity_m_s
         self._max_velocity_change = config.max_reference_acceleration_m_s2 * period_s
         #: what the supervisor sees of the controller: every reference and its PID (read-only), with its robot
-        self._views = controller.views
-        self._view_robots: tuple[Robot, ...] = tuple(master if view.role == "master" else slave for view in self._views)
+        self._watched = tuple(_Watched(view, master if view.role == "master" else slave) for view in controller.views)
         self.state = SafetyState.OK
         self.faults: list[SafetyFault] = []
         self._logged: set[tuple[str, str]] = set()
@@ -224,9 +236,9 @@ class Supervisor:
         self._last_master_forces = [math.nan] * n
         #: per force sensor: consecutive full checks with a bit-identical reading
         self._same_readings = {self.slave_sensor.name: 0, self.master_sensor.name: 0}
-        #: per view (controller.views): its reference velocity at the previous cycle, cycles its PID has been saturated
-        self._last_velocities = [0.0] * len(self._views)
-        self._saturated_cycles = [0] * len(self._views)
+        for watched in self._watched:
+            watched.last_velocity_m_s = 0.0
+            watched.saturated_cycles = 0
         self._unusable: set[str] = set()
         self._hold_master_m: list[float] = []
         self._hold_slave_m: list[float] = []
@@ -250,10 +262,6 @@ class Supervisor:
         """Whether every value the controller uses this cycle is finite (one sum: the readings are far
         below overflow, so it is finite exactly when each of them is)."""
         total = heart[1][0] if heart is not None else 0.0
-        if self._single_axis:
-            i_f = self._force_field
-            return math.isfinite(master_wrench[i_f] + slave_wrench[i_f] + master[1][self._master_axis]
-                                 + slave[1][self._slave_axis] + total)
         for i_m, i_s, i_f in self._watch:
             total += master_wrench[i_f] + slave_wrench[i_f] + master[1][i_m] + slave[1][i_s]
         return math.isfinite(total)
@@ -269,8 +277,15 @@ class Supervisor:
         timestamp says whether anything is stale, and only a failed test looks closer to say
         which reading it was.
         """
-        if cycle < self._next_full_check and self._inputs_finite(master, slave, master_wrench, slave_wrench, heart):
-            return self._state is not _OK
+        if cycle < self._next_full_check:
+            if self._single_axis:  # the common case inline: one axis, a call less at 10 kHz
+                i_f = self._force_field
+                finite = math.isfinite(master_wrench[i_f] + slave_wrench[i_f] + master[1][self._master_axis]
+                                       + slave[1][self._slave_axis] + (heart[1][0] if heart is not None else 0.0))
+            else:
+                finite = self._inputs_finite(master, slave, master_wrench, slave_wrench, heart)
+            if finite:
+                return self._state is not _OK
         self._next_full_check = cycle + self._full_check_every
         stamp_m, positions_m, velocities_m = master
         stamp_s, positions_s, velocities_s = slave
@@ -422,25 +437,23 @@ class Supervisor:
         if controller.clamps:
             self._diagnose_clamps(t_s, cycle)
         dv_max = self._max_velocity_change
-        last_velocities, saturated = self._last_velocities, self._saturated_cycles
-        i = 0
-        for view in self._views:
+        for watched in self._watched:
+            view = watched.view
             v = view.velocity_m_s
-            dv = v - last_velocities[i]
-            last_velocities[i] = v
+            dv = v - watched.last_velocity_m_s
+            watched.last_velocity_m_s = v
             if not -dv_max <= dv <= dv_max and cycle > 0:
-                self._fault("reference_acceleration", self._view_robots[i].name,
+                self._fault("reference_acceleration", watched.robot.name,
                             f"{view.role} reference acceleration {dv / self.period_s:.1f} m/s^2 along {view.axis} "
                             f"beyond {self.config.max_reference_acceleration_m_s2:g} m/s^2", t_s, cycle)
             if view.effort_saturated:
-                count = saturated[i] = saturated[i] + 1
+                count = watched.saturated_cycles = watched.saturated_cycles + 1
                 if count >= self._effort_cycles:
-                    self._fault("effort_saturated", self._view_robots[i].name,
+                    self._fault("effort_saturated", watched.robot.name,
                                 f"the {view.role} PID along {view.axis} has been at its output limit for "
                                 f"{1e3 * count * self.period_s:.1f} ms", t_s, cycle)
-            elif saturated[i]:
-                saturated[i] = 0
-            i += 1
+            elif watched.saturated_cycles:
+                watched.saturated_cycles = 0
 
     def _diagnose_clamps(self, t_s: float, cycle: int) -> None:
         # a reference stopped at the workspace edge is a limit, not a fault (the robot's measured
