@@ -62,7 +62,10 @@ class SwitchedAxis(Channel):
         near = self.in_contact or gap_m < self.ramp_distance_m
         progress = self._ramp_progress
         if near and progress < 1.0:
-            if progress == 0.0:
+            if self.blend_weight == 0.0:
+                # the models are the free ones (no blend applied): the rise is anchored where they are.
+                # Not `progress == 0.0`: a fall leaves a rounding residue of the rate in progress, and a
+                # rise from there would anchor where the previous one began, a step in the spring force.
                 self._master_ramp_anchor = self.master.position_m
                 self._slave_ramp_anchor = self.slave.position_m
             progress = min(1.0, progress + self.ramp_rate)
