@@ -164,11 +164,6 @@ class Controller:
                               self._master_pids, self._slave_pids, master_bounds, slave_bounds))
         (self._master_lo, self._master_hi), (self._slave_lo, self._slave_hi) = master_bounds[0], slave_bounds[0]
 
-    @property
-    def switched_pids(self) -> tuple[PID, PID]:
-        """The master's and the slave's PID on the switched axis."""
-        return self._master_pid, self._slave_pid
-
     def _detect_contact(self, t_s: float, x_slave: float, slave_wrench: Wrench, heart_m: float) -> None:
         """Contact detection on the switched axis: by penetration past the heart, or by tissue force."""
         signal = x_slave - heart_m if self._detect_by_position else -slave_wrench[self._switched_wrench_index]
