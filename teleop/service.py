@@ -36,7 +36,7 @@ from drivers.errors import DeviceError
 from teleop.config import ConfigError, ConfigIssue, LoadedConfig, is_virtual
 from teleop.controller import Controller
 from teleop.loop import ControlLoop
-from teleop.safety import SafetyFault, Supervisor
+from teleop.safety import SafetyFault, Supervisor, reference_limits
 from teleop.telemetry import TelemetryWriter
 
 
@@ -126,8 +126,10 @@ class Service:
         self.heart_tracker: MotionTracker | None = self._role(roles.heart_tracker, MotionTracker) if roles.heart_tracker else None
         safety = run.safety
         self._building = "controller"
+        axes = (run.controller.axis, *run.controller.follow_axes)
         self.controller = Controller(run.controller, self.master.axis_names, self.slave.axis_names,
-                                     force_limit_n=safety.force_limit_n if safety.enabled else None)
+                                     force_limit_n=safety.force_limit_n if safety.enabled else None,
+                                     limits=reference_limits(safety, axes, self.master, self.slave) if safety.enabled else None)
         if self.world is not None:
             # Configuring the world only wires what the devices registered (the robot the operator
             # holds, the one touching the tissue): in-process, no hardware, so a wrong name is caught here.
