@@ -23,17 +23,19 @@ FAULT_CONFIGS = {p.stem: p for p in sorted((ROOT / "configs" / "faults").glob("*
 #: (1 kHz) detection may take). Frame faults are random: the bounds hold for the configs' seed and
 #: leave room for others.
 EXPECTED = {
-    "drop": ("drop", "frames_lost", 20),            # more than 3 of the sensor's frames lost within 100 ms
-    "delay": ("delay", "frames_lost", 20),          # late frames overtaken by later ones: the counter jumps back
-    "corrupt": ("corrupt", "frames_rejected", 20),  # the first frame whose CRC fails
-    "duplicate": ("duplicate", "frames_lost", 60),  # more than 3 repeated counters within 100 ms
-    # a silent node sends no state: it goes stale after the watchdog's 5 ms (the slave's own node:
-    # the worst case, nothing can command the slave; the master's: the slave backs away)
-    "silence": ("silence", "stale", 6),
-    "silence_master": ("silence", "stale", 6),
-    "freeze": ("freeze", "sensor_stuck", 51),       # 50 ms of bit-identical force in contact with the beating heart
+    # a reply missing at the read (rx_no_reply) or a repeated counter is a lost frame, and the
+    # first one is a fault (safety.lost_frames_limit 0): the issue's bound is 3 cycles
+    "drop": ("drop", "frames_lost", 3),
+    "delay": ("delay", "frames_lost", 3),           # a delayed frame is missing from its cycle
+    "corrupt": ("corrupt", "frames_rejected", 3),   # the first frame whose CRC fails
+    "duplicate": ("duplicate", "frames_lost", 3),   # the first repeated counter
+    # a silent node answers no SYNC: its reply is missing at once (the slave's own node: the worst
+    # case, nothing can command the slave, its drive's watchdog stops it; the master's: the slave backs away)
+    "silence": ("silence", "frames_lost", 3),
+    "silence_master": ("silence", "frames_lost", 3),
+    "freeze": ("freeze", "sensor_stuck", 10),       # 8 ms of bit-identical force in contact with the beating heart
     "saturate": ("saturate", "sensor_saturated", 1),
-    "nan": ("nan", "stale", 6),                     # NaN cannot be encoded: the node sends nothing, the data go stale
+    "nan": ("nan", "frames_lost", 3),               # NaN cannot be encoded: the node sends no reply
     "bias_jump": ("bias_jump", "sensor_jump", 1),   # 2 N in one cycle
 }
 #: configs whose slave cannot be commanded after the fault: it must end at rest, braked, not clear
