@@ -1,0 +1,231 @@
+"""Mutation testing of the control and safety code: would the tests notice a small bug?
+
+    python benchmarks/mutation.py [--modules teleop/pid.py ...] [--max-children 2] [--keep]
+
+Needs the `mutation` extra and the interpreted build (a compiled extension next to a source would be
+imported instead of its mutated copy):
+
+    TELEOP_PURE_PYTHON=1 pip install -e ".[test,mutation]"
+
+The tool is mutmut 3 (pinned in pyproject.toml). It copies the packages into a `mutants/` folder,
+writes every mutant of a module into its copy behind a switch (a "trampoline"), records which tests
+call which function, and then, for each mutant, runs in a forked process only the tests that call
+its function; a test failure kills the mutant. Each module here gets its own work folder under
+`mutants-work/` (git-ignored) with a configuration of its own, so that its mutants meet only the
+test files listed for it in MODULES: the unit and property tests of that module, not the
+full-length runs (which would take minutes per mutant on two cores).
+
+It prints, per module, the number of mutants, how many the tests killed, survived and timed out
+(a timeout counts as detected: the tests did not pass), the score (killed + timeouts over all
+mutants), then every survivor: module, line and the mutation (the line before and after). The
+survivors the README names as harmless are listed in HARMLESS below with the reason; a survivor
+not in it is marked NEW. The exit status is 1 if the score over the modules run is below 95 % or
+a survivor is not accounted for, else 0.
+
+How long (this project's 2-core machine, `--max-children 2`, another agent's load on the same cores):
+pid, impedance, contact and e2e together take about 2 minutes (15-55 s each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WORK = ROOT / "mutants-work"
+
+# module -> the test files that cover it (its unit and property tests). mutmut then narrows each
+# mutant further, to the tests of these files that call the mutated function.
+MODULES: dict[str, list[str]] = {
+    "teleop/pid.py": ["tests/test_teleop_pid_contact.py", "tests/test_pid_properties.py"],
+    "teleop/impedance.py": ["tests/test_teleop_impedance.py", "tests/test_impedance_properties.py"],
+    "teleop/contact.py": ["tests/test_teleop_pid_contact.py", "tests/test_contact_properties.py"],
+    "drivers/can/e2e.py": ["tests/test_can_e2e.py", "tests/test_can_protocol.py", "tests/test_can_e2e_properties.py"],
+    "teleop/switching.py": ["tests/test_teleop_switching.py", "tests/test_switching_mutants.py"],
+    "teleop/safety.py": ["tests/test_safety_properties.py", "tests/test_safety_mutants.py"],
+}
+
+# (module, line, the mutated line as mutmut writes it) -> why the survivor is harmless.
+# The README's list is this one.
+_AT_THE_INTEGRAL_LIMIT = ("equivalent: an integral exactly at its limit is set to the limit, the value it already has")
+_ZERO_ERROR = ("equivalent: with a zero error the new integral is previous + 0 * dt, which is previous: freezing it "
+               "changes nothing")
+_AT_THE_OUTPUT_LIMIT = ("harmless: only an unclipped output exactly equal to the limit (a set of measure zero for real "
+                        "signals) changes: the output is the same, the flag says saturated and the integral holds for "
+                        "that one cycle; the effort_saturated fault needs 50 ms of consecutive saturation")
+_ANCHOR_OVERWRITTEN = "equivalent: __init__ calls set_impedance(impedance, 0.0) on the next line, which sets the anchor to 0"
+HARMLESS: dict[tuple[str, int, str], str] = {
+    ("teleop/pid.py", 36, "if integral >= limit_i:"): _AT_THE_INTEGRAL_LIMIT,
+    ("teleop/pid.py", 38, "elif integral <= -limit_i:"): _AT_THE_INTEGRAL_LIMIT,
+    ("teleop/pid.py", 42, "if out >= limit:"): _AT_THE_OUTPUT_LIMIT,
+    ("teleop/pid.py", 44, "if error >= 0.0:"): _ZERO_ERROR,
+    ("teleop/pid.py", 47, "elif out <= -limit:"): _AT_THE_OUTPUT_LIMIT,
+    ("teleop/pid.py", 49, "if error <= 0.0:"): _ZERO_ERROR,
+    ("teleop/impedance.py", 80, "self.anchor_m = None"): _ANCHOR_OVERWRITTEN,
+    ("teleop/impedance.py", 80, "self.anchor_m = 1.0"): _ANCHOR_OVERWRITTEN,
+    ("teleop/contact.py", 47, "if t_s - self._pending_since_s + 1e-12 <= debounce:"): (
+        "equivalent in practice: differs only when the time since the change began is exactly 1e-12 s short of the "
+        "debounce; on a fixed control period that difference is a multiple of the period to within 1e-16 s"),
+}
+
+# the packages the tests import (copied into mutants/, only MODULES[...] mutated) and the data they read
+PACKAGES = ["teleop", "drivers", "sim_backends"]
+DATA = ["configs"]
+
+KILLED = {1, 3}  # pytest: tests failed / internal error
+SURVIVED = {0}
+TIMEOUT = {36, 24, -24, 152, 255}
+NO_TESTS = {5, 33}
+
+
+@dataclass
+class Survivor:
+    module: str
+    line: int
+    before: str
+    after: str
+    name: str
+
+    @property
+    def key(self) -> tuple[str, int, str]:
+        return (self.module, self.line, self.after)
+
+
+@dataclass
+class Result:
+    module: str
+    mutants: int = 0
+    killed: int = 0
+    survived: int = 0
+    timeouts: int = 0
+    other: int = 0  # no tests, segfault, suspicious
+    seconds: float = 0.0
+    survivors: list[Survivor] = field(default_factory=list)
+
+    @property
+    def detected(self) -> int:
+        return self.killed + self.timeouts
+
+    @property
+    def score(self) -> float:
+        return self.detected / self.mutants if self.mutants else 1.0
+
+
+def _slug(module: str) -> str:
+    return module.removesuffix(".py").replace("/", ".")
+
+
+def _write_workdir(module: str, tests: list[str]) -> Path:
+    work = WORK / _slug(module)
+    work.mkdir(parents=True, exist_ok=True)
+    for name in [*PACKAGES, *DATA, "tests"]:
+        link = work / name
+        if not link.is_symlink():
+            link.symlink_to(ROOT / name)
+    config = {
+        "source_paths": PACKAGES,
+        "also_copy": DATA,
+        "only_mutate": [module],
+        "pytest_add_cli_args_test_selection": tests,
+        "pytest_add_cli_args": ["-p", "no:cacheprovider"],
+    }
+    lines = ["# written by benchmarks/mutation.py for one module: do not edit", "[tool.pytest.ini_options]",
+             'addopts = "-q"', "", "[tool.mutmut]"]
+    lines += [f"{key} = {json.dumps(value)}" for key, value in config.items()]
+    (work / "pyproject.toml").write_text("\n".join(lines) + "\n")
+    return work
+
+
+def _diff(work: Path, name: str) -> tuple[str, str]:
+    out = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work, capture_output=True, text=True).stdout
+    before = [line[1:].strip() for line in out.splitlines() if line.startswith("-") and not line.startswith("---")]
+    after = [line[1:].strip() for line in out.splitlines() if line.startswith("+") and not line.startswith("+++")]
+    return " / ".join(before), " / ".join(after)
+
+
+def run_module(module: str, max_children: int, keep: bool) -> Result:
+    tests = [t for t in MODULES[module] if (ROOT / t).exists()]
+    work = _write_workdir(module, tests)
+    if not keep:
+        shutil.rmtree(work / "mutants", ignore_errors=True)
+    start = time.monotonic()
+    log = work / "mutmut.log"
+    with log.open("w") as out:
+        code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
+                              cwd=work, stdout=out, stderr=subprocess.STDOUT).returncode
+    result = Result(module, seconds=time.monotonic() - start)
+    meta_path = work / "mutants" / (module + ".meta")
+    if code != 0 or not meta_path.exists():
+        sys.exit(f"mutmut failed on {module} (exit {code}); its output: {log}")
+    meta = json.loads(meta_path.read_text())
+    for name, exit_code in meta["exit_code_by_key"].items():
+        result.mutants += 1
+        if exit_code in KILLED:
+            result.killed += 1
+        elif exit_code in TIMEOUT:
+            result.timeouts += 1
+        else:
+            if exit_code in SURVIVED:
+                result.survived += 1
+            else:
+                result.other += 1
+            before, after = _diff(work, name)
+            line = meta["source_span_by_key"][name][0]
+            result.survivors.append(Survivor(module, line, before, after, name))
+    result.survivors.sort(key=lambda s: (s.line, s.name))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--modules", nargs="+", choices=list(MODULES), default=list(MODULES), metavar="MODULE",
+                        help=f"the modules to mutate (default: all of {', '.join(MODULES)})")
+    parser.add_argument("--max-children", type=int, default=2, help="mutants tested at once (default 2: the machine's cores)")
+    parser.add_argument("--keep", action="store_true", help="reuse the previous run's results where mutmut allows (default: start afresh)")
+    args = parser.parse_args(argv)
+
+    compiled = [p for package in PACKAGES for p in (ROOT / package).rglob("*.so")]
+    if compiled:
+        sys.exit(f"compiled extensions would be imported instead of the mutants: {', '.join(map(str, compiled))}; "
+                 'reinstall with TELEOP_PURE_PYTHON=1 pip install -e ".[test,mutation]"')
+
+    start = time.monotonic()
+    results = []
+    for module in args.modules:
+        print(f"mutating {module} ...", flush=True)
+        results.append(run_module(module, args.max_children, args.keep))
+    total = Result("total", seconds=time.monotonic() - start)
+    for r in results:
+        for name in ("mutants", "killed", "survived", "timeouts", "other"):
+            setattr(total, name, getattr(total, name) + getattr(r, name))
+        total.survivors += r.survivors
+
+    print()
+    print("| module | mutants | killed | survived | timeouts | other | score | time |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in [*results, total]:
+        print(f"| {r.module} | {r.mutants} | {r.killed} | {r.survived} | {r.timeouts} | {r.other} | "
+              f"{100 * r.score:.1f} % | {r.seconds:.0f} s |")
+    print()
+    unexplained = 0
+    for s in total.survivors:
+        reason = HARMLESS.get(s.key)
+        if reason is None:
+            unexplained += 1
+            reason = "NEW: not yet judged"
+        print(f"- {s.module}:{s.line}: `{s.before}` -> `{s.after}` ({s.name})\n    {reason}")
+    ok = total.score >= 0.95 and unexplained == 0
+    print(f"\nscore {100 * total.score:.1f} % ({total.detected} of {total.mutants} detected), "
+          f"{unexplained} survivor(s) not accounted for, {total.seconds:.0f} s: {'ok' if ok else 'NOT OK'}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
