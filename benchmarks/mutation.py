@@ -48,31 +48,45 @@ MODULES: dict[str, list[str]] = {
     "teleop/impedance.py": ["tests/test_teleop_impedance.py", "tests/test_impedance_properties.py"],
     "teleop/contact.py": ["tests/test_teleop_pid_contact.py", "tests/test_contact_properties.py"],
     "drivers/can/e2e.py": ["tests/test_can_e2e.py", "tests/test_can_protocol.py", "tests/test_can_e2e_properties.py"],
-    "teleop/switching.py": ["tests/test_teleop_switching.py", "tests/test_switching_mutants.py"],
-    "teleop/safety.py": ["tests/test_safety_properties.py", "tests/test_safety_mutants.py"],
+    "teleop/switching.py": ["tests/test_teleop_switching.py", "tests/test_switching_properties.py"],
+    "teleop/safety.py": ["tests/test_safety_properties.py", "tests/test_safety_detection.py", "tests/test_safety_supervisor.py"],
 }
 
-# (module, line, the mutated line as mutmut writes it) -> why the survivor is harmless.
-# The README's list is this one.
+# (module, the mutated line as mutmut writes it) -> why the survivor is harmless. No line numbers,
+# so that the list survives edits elsewhere in a module. The README's list is this one.
 _AT_THE_INTEGRAL_LIMIT = ("equivalent: an integral exactly at its limit is set to the limit, the value it already has")
 _ZERO_ERROR = ("equivalent: with a zero error the new integral is previous + 0 * dt, which is previous: freezing it "
                "changes nothing")
 _AT_THE_OUTPUT_LIMIT = ("harmless: only an unclipped output exactly equal to the limit (a set of measure zero for real "
                         "signals) changes: the output is the same, the flag says saturated and the integral holds for "
                         "that one cycle; the effort_saturated fault needs 50 ms of consecutive saturation")
+_SET_BEFORE_USE = ("equivalent: the ramp's anchors are set where the ramp starts (progress 0), before anything reads "
+                   "them")
+_RAMP_AT_ITS_END = ("equivalent: at the end of the ramp (progress 1 near, 0 away) the branch recomputes the same "
+                    "progress, clamped, and the same weight, and returns without a change")
+_AT_THE_FORCE_CAP = "equivalent: a force exactly at the cap is set to the cap, the value it already has"
 _ANCHOR_OVERWRITTEN = "equivalent: __init__ calls set_impedance(impedance, 0.0) on the next line, which sets the anchor to 0"
-HARMLESS: dict[tuple[str, int, str], str] = {
-    ("teleop/pid.py", 36, "if integral >= limit_i:"): _AT_THE_INTEGRAL_LIMIT,
-    ("teleop/pid.py", 38, "elif integral <= -limit_i:"): _AT_THE_INTEGRAL_LIMIT,
-    ("teleop/pid.py", 42, "if out >= limit:"): _AT_THE_OUTPUT_LIMIT,
-    ("teleop/pid.py", 44, "if error >= 0.0:"): _ZERO_ERROR,
-    ("teleop/pid.py", 47, "elif out <= -limit:"): _AT_THE_OUTPUT_LIMIT,
-    ("teleop/pid.py", 49, "if error <= 0.0:"): _ZERO_ERROR,
-    ("teleop/impedance.py", 80, "self.anchor_m = None"): _ANCHOR_OVERWRITTEN,
-    ("teleop/impedance.py", 80, "self.anchor_m = 1.0"): _ANCHOR_OVERWRITTEN,
-    ("teleop/contact.py", 47, "if t_s - self._pending_since_s + 1e-12 <= debounce:"): (
+HARMLESS: dict[tuple[str, str], str] = {
+    ("teleop/pid.py", "if integral >= limit_i:"): _AT_THE_INTEGRAL_LIMIT,
+    ("teleop/pid.py", "elif integral <= -limit_i:"): _AT_THE_INTEGRAL_LIMIT,
+    ("teleop/pid.py", "if out >= limit:"): _AT_THE_OUTPUT_LIMIT,
+    ("teleop/pid.py", "if error >= 0.0:"): _ZERO_ERROR,
+    ("teleop/pid.py", "elif out <= -limit:"): _AT_THE_OUTPUT_LIMIT,
+    ("teleop/pid.py", "if error <= 0.0:"): _ZERO_ERROR,
+    ("teleop/impedance.py", "self.anchor_m = None"): _ANCHOR_OVERWRITTEN,
+    ("teleop/impedance.py", "self.anchor_m = 1.0"): _ANCHOR_OVERWRITTEN,
+    ("teleop/contact.py", "if t_s - self._pending_since_s + 1e-12 <= debounce:"): (
         "equivalent in practice: differs only when the time since the change began is exactly 1e-12 s short of the "
         "debounce; on a fixed control period that difference is a multiple of the period to within 1e-16 s"),
+    ("teleop/switching.py", "self._master_ramp_anchor = None"): _SET_BEFORE_USE,
+    ("teleop/switching.py", "self._master_ramp_anchor = 1.0"): _SET_BEFORE_USE,
+    ("teleop/switching.py", "self._slave_ramp_anchor = None"): _SET_BEFORE_USE,
+    ("teleop/switching.py", "self._slave_ramp_anchor = 1.0"): _SET_BEFORE_USE,
+    ("teleop/switching.py", "if near and progress <= 1.0:"): _RAMP_AT_ITS_END,
+    ("teleop/switching.py", "if near and progress < 2.0:"): _RAMP_AT_ITS_END,
+    ("teleop/switching.py", "elif not near and progress >= 0.0:"): _RAMP_AT_ITS_END,
+    ("teleop/switching.py", "if slave_input >= cap:"): _AT_THE_FORCE_CAP,
+    ("teleop/switching.py", "elif slave_input <= -cap:"): _AT_THE_FORCE_CAP,
 }
 
 # the packages the tests import (copied into mutants/, only MODULES[...] mutated) and the data they read
@@ -94,8 +108,8 @@ class Survivor:
     name: str
 
     @property
-    def key(self) -> tuple[str, int, str]:
-        return (self.module, self.line, self.after)
+    def key(self) -> tuple[str, str]:
+        return (self.module, self.after)
 
 
 @dataclass
