@@ -1,6 +1,6 @@
 """Mutation testing of the control and safety code: would the tests notice a small bug?
 
-    python benchmarks/mutation.py [--modules teleop/pid.py ...] [--max-children 2] [--keep]
+    python benchmarks/mutation.py [--modules teleop/pid.py ...] [--max-children 2] [--keep | --report-only]
 
 Needs the `mutation` extra and the interpreted build (a compiled extension next to a source would be
 imported instead of its mutated copy):
@@ -157,28 +157,48 @@ def _write_workdir(module: str, tests: list[str]) -> Path:
     return work
 
 
-def _diff(work: Path, name: str) -> tuple[str, str]:
-    out = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work, capture_output=True, text=True).stdout
-    before = [line[1:].strip() for line in out.splitlines() if line.startswith("-") and not line.startswith("---")]
-    after = [line[1:].strip() for line in out.splitlines() if line.startswith("+") and not line.startswith("+++")]
-    return " / ".join(before), " / ".join(after)
+# mutmut's own diff of each mutant against the original function (what `mutmut show NAME` prints),
+# for all of a module's survivors in one process: one `mutmut show` each costs a second.
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+names = json.load(sys.stdin)
+json.dump({name: get_diff_for_mutant(name, path=sys.argv[1]) for name in names}, sys.stdout)
+"""
 
 
-def run_module(module: str, max_children: int, keep: bool) -> Result:
+def _diffs(work: Path, module: str, names: list[str]) -> dict[str, tuple[str, str]]:
+    if not names:
+        return {}
+    done = subprocess.run([sys.executable, "-c", _DIFFS, module], cwd=work, input=json.dumps(names),
+                          capture_output=True, text=True, check=True)
+    result = {}
+    for name, diff in json.loads(done.stdout).items():
+        lines = diff.splitlines()
+        before = [line[1:].strip() for line in lines if line.startswith("-") and not line.startswith("---")]
+        after = [line[1:].strip() for line in lines if line.startswith("+") and not line.startswith("+++")]
+        result[name] = (" / ".join(before), " / ".join(after))
+    return result
+
+
+def run_module(module: str, max_children: int, keep: bool, report_only: bool = False) -> Result:
     tests = [t for t in MODULES[module] if (ROOT / t).exists()]
     work = _write_workdir(module, tests)
-    if not keep:
+    if not keep and not report_only:
         shutil.rmtree(work / "mutants", ignore_errors=True)
     start = time.monotonic()
     log = work / "mutmut.log"
-    with log.open("w") as out:
-        code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
-                              cwd=work, stdout=out, stderr=subprocess.STDOUT).returncode
+    code = 0
+    if not report_only:
+        with log.open("w") as out:
+            code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
+                                  cwd=work, stdout=out, stderr=subprocess.STDOUT).returncode
     result = Result(module, seconds=time.monotonic() - start)
     meta_path = work / "mutants" / (module + ".meta")
     if code != 0 or not meta_path.exists():
         sys.exit(f"mutmut failed on {module} (exit {code}); its output: {log}")
     meta = json.loads(meta_path.read_text())
+    alive = []
     for name, exit_code in meta["exit_code_by_key"].items():
         result.mutants += 1
         if exit_code in KILLED:
@@ -190,9 +210,9 @@ def run_module(module: str, max_children: int, keep: bool) -> Result:
                 result.survived += 1
             else:
                 result.other += 1
-            before, after = _diff(work, name)
-            line = meta["source_span_by_key"][name][0]
-            result.survivors.append(Survivor(module, line, before, after, name))
+            alive.append(name)
+    for name, (before, after) in _diffs(work, module, alive).items():
+        result.survivors.append(Survivor(module, meta["source_span_by_key"][name][0], before, after, name))
     result.survivors.sort(key=lambda s: (s.line, s.name))
     return result
 
@@ -203,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"the modules to mutate (default: all of {', '.join(MODULES)})")
     parser.add_argument("--max-children", type=int, default=2, help="mutants tested at once (default 2: the machine's cores)")
     parser.add_argument("--keep", action="store_true", help="reuse the previous run's results where mutmut allows (default: start afresh)")
+    parser.add_argument("--report-only", action="store_true", help="run nothing: report the previous run's results")
     args = parser.parse_args(argv)
 
     compiled = [p for package in PACKAGES for p in (ROOT / package).rglob("*.so")]
@@ -214,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for module in args.modules:
         print(f"mutating {module} ...", flush=True)
-        results.append(run_module(module, args.max_children, args.keep))
+        results.append(run_module(module, args.max_children, args.keep, args.report_only))
     total = Result("total", seconds=time.monotonic() - start)
     for r in results:
         for name in ("mutants", "killed", "survived", "timeouts", "other"):
