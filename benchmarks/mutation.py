@@ -49,7 +49,7 @@ MODULES: dict[str, list[str]] = {
     "teleop/contact.py": ["tests/test_teleop_pid_contact.py", "tests/test_contact_properties.py"],
     "drivers/can/e2e.py": ["tests/test_can_e2e.py", "tests/test_can_protocol.py", "tests/test_can_e2e_properties.py"],
     "teleop/switching.py": ["tests/test_teleop_switching.py", "tests/test_switching_properties.py"],
-    "teleop/safety.py": ["tests/test_safety_properties.py", "tests/test_safety_detection.py", "tests/test_safety_supervisor.py"],
+    "teleop/safety.py": ["tests/test_safety_properties.py", "tests/test_safety_detection.py", "tests/test_safety_supervisor.py", "tests/test_safety_reactions.py"],
 }
 
 # (module, the mutated line as mutmut writes it) -> why the survivor is harmless. No line numbers,
@@ -87,6 +87,12 @@ HARMLESS: dict[tuple[str, str], str] = {
     ("teleop/switching.py", "elif not near and progress >= 0.0:"): _RAMP_AT_ITS_END,
     ("teleop/switching.py", "if slave_input >= cap:"): _AT_THE_FORCE_CAP,
     ("teleop/switching.py", "elif slave_input <= -cap:"): _AT_THE_FORCE_CAP,
+}
+
+# tests left out of a module's check, by node id prefix: whole runs of the shipped configs, which
+# would cost ~40 s per surviving mutant (the full suite still runs them)
+DESELECT: dict[str, list[str]] = {
+    "teleop/safety.py": ["tests/test_safety_detection.py::test_long_fault_free_runs"],
 }
 
 # the packages the tests import (copied into mutants/, only MODULES[...] mutated) and the data they read
@@ -148,7 +154,7 @@ def _write_workdir(module: str, tests: list[str]) -> Path:
         "also_copy": DATA,
         "only_mutate": [module],
         "pytest_add_cli_args_test_selection": tests,
-        "pytest_add_cli_args": ["-p", "no:cacheprovider"],
+        "pytest_add_cli_args": ["-p", "no:cacheprovider", *(f"--deselect={t}" for t in DESELECT.get(module, []))],
     }
     lines = ["# written by benchmarks/mutation.py for one module: do not edit", "[tool.pytest.ini_options]",
              'addopts = "-q"', "", "[tool.mutmut]"]
