@@ -57,9 +57,6 @@ MODULES: dict[str, list[str]] = {
 _AT_THE_INTEGRAL_LIMIT = ("equivalent: an integral exactly at its limit is set to the limit, the value it already has")
 _ZERO_ERROR = ("equivalent: with a zero error the new integral is previous + 0 * dt, which is previous: freezing it "
                "changes nothing")
-_AT_THE_OUTPUT_LIMIT = ("harmless: only an unclipped output exactly equal to the limit (a set of measure zero for real "
-                        "signals) changes: the output is the same, the flag says saturated and the integral holds for "
-                        "that one cycle; the effort_saturated fault needs 50 ms of consecutive saturation")
 _SET_BEFORE_USE = ("equivalent: the ramp's anchors are set where the ramp starts (progress 0), before anything reads "
                    "them")
 _RAMP_AT_ITS_END = ("equivalent: at the end of the ramp (progress 1 near, 0 away) the branch recomputes the same "
@@ -69,9 +66,7 @@ _ANCHOR_OVERWRITTEN = "equivalent: __init__ calls set_impedance(impedance, 0.0) 
 HARMLESS: dict[tuple[str, str], str] = {
     ("teleop/pid.py", "if integral >= limit_i:"): _AT_THE_INTEGRAL_LIMIT,
     ("teleop/pid.py", "elif integral <= -limit_i:"): _AT_THE_INTEGRAL_LIMIT,
-    ("teleop/pid.py", "if out >= limit:"): _AT_THE_OUTPUT_LIMIT,
     ("teleop/pid.py", "if error >= 0.0:"): _ZERO_ERROR,
-    ("teleop/pid.py", "elif out <= -limit:"): _AT_THE_OUTPUT_LIMIT,
     ("teleop/pid.py", "if error <= 0.0:"): _ZERO_ERROR,
     ("teleop/impedance.py", "self.anchor_m = None"): _ANCHOR_OVERWRITTEN,
     ("teleop/impedance.py", "self.anchor_m = 1.0"): _ANCHOR_OVERWRITTEN,

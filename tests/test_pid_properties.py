@@ -127,3 +127,11 @@ def test_reset_forgets_the_integral_the_last_error_and_the_saturation():
         assert pid.step(e) == fresh.step(e)
         assert pid.integral == fresh.integral and pid.saturated is fresh.saturated is False
     assert math.isfinite(pid.integral)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_an_output_exactly_at_the_limit_is_not_clipped(sign):
+    # saturated means clipped: at the limit the output is what the PID computed, and the integral integrates
+    pid = PID(kp=1.0, ki=0.0, kd=0.0, dt_s=1e-3, output_limit=0.5, integral_limit=1.0)
+    assert pid.step(sign * 0.5) == sign * 0.5
+    assert pid.saturated is False and pid.integral == sign * 0.5e-3
