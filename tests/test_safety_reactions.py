@@ -58,6 +58,7 @@ def test_a_frame_the_interface_refused_is_a_bus_error_and_so_is_a_refused_sync()
     bus.errors["can0"] = 1
     assert r.cycle(2, *r.readings(2e-3))
     assert _faults(r) == [("bus_error", "slave", 2), ("bus_error", "bus can0", 2)]
+    assert [f.time_s for f in r.supervisor.faults] == [pytest.approx(2e-3)] * 2
     assert [f.message for f in r.supervisor.faults] == [
         "the interface refused 2 frame(s)", "1 SYNC frame(s) refused by the interface"]
 
@@ -240,6 +241,46 @@ def test_between_full_checks_a_non_finite_value_on_any_axis_trips_in_its_cycle()
             values[axis] = math.nan
             assert r.cycle(3, *r.readings(3 * r.dt, **{field: tuple(values)})), (field, axis)
             assert r.first("non_finite") == 3
+
+
+@pytest.mark.parametrize("follow_axes", [[], ["y"]])
+def test_between_full_checks_a_non_finite_heart_position_trips_in_its_cycle(follow_axes):
+    from safety_rig import controller_config
+
+    from drivers import TrackedPosition
+
+    r = rig(config=controller_config("sim_mva", follow_axes=follow_axes))
+    for k in range(3):
+        readings = list(r.readings(k * r.dt))
+        readings[4] = TrackedPosition(k * r.dt, (0.01 if k < 2 else math.nan,))
+        r.cycle(k, *readings)
+    # cycle 2 is not a full check (every 10th at 10 kHz): the fast path saw the NaN
+    assert r.first("non_finite") == 2
+    # no heart tracker was given: the reading is named by its role
+    assert _record(r, "non_finite", "heart_tracker")[2] == 2
+
+
+def test_between_full_checks_a_non_finite_value_on_the_one_axis_trips_in_its_cycle():
+    from safety_rig import controller_config
+
+    for field in ("hand_n", "tissue_n", "master_m", "slave_m"):
+        r = rig(config=controller_config("sim_mva"))
+        _quiet(r, range(3))
+        assert r.cycle(3, *r.readings(3 * r.dt, **{field: (math.nan,)})), field
+        assert r.first("non_finite") == 3
+
+
+def test_at_10_khz_a_jump_is_measured_between_full_checks_not_between_cycles():
+    """The full checks run at check_rate_hz (1 kHz): a force rising 0.2 N per 0.1 ms cycle rises
+    2 N from one check to the next, beyond the 1 N step limit, though no cycle steps by 1 N."""
+    from safety_rig import controller_config
+
+    r = rig(config=controller_config("sim_mva"))
+    for k in range(25):
+        r.cycle(k, *r.readings(k * r.dt, hand_n=(0.2 * k,)))
+    assert r.first("sensor_jump") == 10  # the second full check: 2 N above the first (cycle 0)
+    (fault,) = [f for f in r.supervisor.faults if f.kind == "sensor_jump"]
+    assert fault.message == "force along x went from 0.000 N to 2.000 N in one check (limit 1 N)"
 
 
 def test_a_pid_at_its_output_limit_for_the_window_is_a_fault_in_the_cycle_it_is_reached():
