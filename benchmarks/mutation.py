@@ -1,6 +1,6 @@
 """Mutation testing of the control and safety code: would the tests notice a small bug?
 
-    python benchmarks/mutation.py [--modules teleop/pid.py ...] [--max-children 2] [--keep | --report-only]
+    python benchmarks/mutation.py [--modules teleop/pid.py ...] [--max-children 2] [--keep | --report-only | --rerun-alive]
 
 Needs the `mutation` extra and the interpreted build (a compiled extension next to a source would be
 imported instead of its mutated copy):
@@ -182,20 +182,23 @@ def _diffs(work: Path, module: str, names: list[str]) -> dict[str, tuple[str, st
     return result
 
 
-def run_module(module: str, max_children: int, keep: bool, report_only: bool = False) -> Result:
+def run_module(module: str, max_children: int, keep: bool, report_only: bool = False, rerun_alive: bool = False) -> Result:
     tests = [t for t in MODULES[module] if (ROOT / t).exists()]
     work = _write_workdir(module, tests)
-    if not keep and not report_only:
+    meta_path = work / "mutants" / (module + ".meta")
+    again: list[str] = []
+    if rerun_alive and meta_path.exists():  # only the mutants the last run left alive (tests were added)
+        again = [n for n, c in json.loads(meta_path.read_text())["exit_code_by_key"].items() if c not in KILLED | TIMEOUT]
+    elif not keep and not report_only:
         shutil.rmtree(work / "mutants", ignore_errors=True)
     start = time.monotonic()
     log = work / "mutmut.log"
     code = 0
     if not report_only:
         with log.open("w") as out:
-            code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
+            code = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children), *again],
                                   cwd=work, stdout=out, stderr=subprocess.STDOUT).returncode
     result = Result(module, seconds=time.monotonic() - start)
-    meta_path = work / "mutants" / (module + ".meta")
     if code != 0 or not meta_path.exists():
         sys.exit(f"mutmut failed on {module} (exit {code}); its output: {log}")
     meta = json.loads(meta_path.read_text())
@@ -225,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-children", type=int, default=2, help="mutants tested at once (default 2: the machine's cores)")
     parser.add_argument("--keep", action="store_true", help="reuse the previous run's results where mutmut allows (default: start afresh)")
     parser.add_argument("--report-only", action="store_true", help="run nothing: report the previous run's results")
+    parser.add_argument("--rerun-alive", action="store_true",
+                        help="test again only the mutants the previous run left alive (after adding tests)")
     args = parser.parse_args(argv)
 
     compiled = [p for package in PACKAGES for p in (ROOT / package).rglob("*.so")]
@@ -236,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for module in args.modules:
         print(f"mutating {module} ...", flush=True)
-        results.append(run_module(module, args.max_children, args.keep, args.report_only))
+        results.append(run_module(module, args.max_children, args.keep, args.report_only, args.rerun_alive))
     total = Result("total", seconds=time.monotonic() - start)
     for r in results:
         for name in ("mutants", "killed", "survived", "timeouts", "other"):

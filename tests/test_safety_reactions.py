@@ -295,6 +295,26 @@ def test_a_pid_at_its_output_limit_for_the_window_is_a_fault_in_the_cycle_it_is_
     assert time_s == pytest.approx(cycle * r.dt)
 
 
+def test_the_saturation_count_starts_again_from_zero_when_a_pid_leaves_its_limit():
+    cfg = SafetyConfig(slave_workspace_m=WORKSPACE_M)
+    r = rig("vcan_mva", safety=cfg)
+    window = math.ceil(cfg.max_effort_saturated_s / r.dt)
+    k = 0
+    for _ in range(window - 10):  # saturated, but not long enough
+        r.cycle(k, *r.readings(k * r.dt, slave_m=(0.01,)))
+        k += 1
+    released = k
+    while r.controller.views and any(v.effort_saturated for v in r.controller.views) and k < released + 200:
+        r.cycle(k, *r.readings(k * r.dt))  # at its reference: the PID leaves its limit
+        k += 1
+    assert r.supervisor.faults == []
+    again = k
+    for _ in range(window + 5):
+        r.cycle(k, *r.readings(k * r.dt, slave_m=(0.01,)))
+        k += 1
+    assert _record(r, "effort_saturated", "slave")[2] == again + window - 1
+
+
 def test_lost_frames_are_counted_within_the_window_and_beyond_the_limit():
     r, slave, _, _ = _can_rig(lost_frames_limit=2)
     slave.count("rx_no_reply", 2)
