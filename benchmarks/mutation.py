@@ -61,7 +61,17 @@ _SET_BEFORE_USE = ("equivalent: the ramp's anchors are set where the ramp starts
                    "them")
 _RAMP_AT_ITS_END = ("equivalent: at the end of the ramp (progress 1 near, 0 away) the branch recomputes the same "
                     "progress, clamped, and the same weight, and returns without a change")
-_AT_THE_FORCE_CAP = "equivalent: a force exactly at the cap is set to the cap, the value it already has"
+_QUINTIC_ENDS = "equivalent: the polynomial is exactly 0 at 0 and exactly 1 at 1, the values the early returns give"
+_SIGN_IN_A_FINITENESS_SUM = ("equivalent: the sum only tells whether every term is finite; with any signs it is finite "
+                             "exactly when every term is (the readings are far from overflow; inf - inf is NaN)")
+_FINITE_OFFSET = "equivalent: a finite start value or term in the finiteness sum keeps it finite or not as before"
+_ONLY_THE_LAST_IS_NONE = "equivalent: only the heart reading can be None, and it is the last one looked at"
+_GATED_EDGE = ("harmless: this diagnosis runs only after the check found a reading beyond its limit (and the supervisor "
+               "trips on that one); the mutant adds a second fault for another reading exactly at its limit in the same "
+               "cycle")
+_AT_THE_ACCELERATION_LIMIT = ("harmless: differs only for a velocity change exactly equal to the limit (2 m/s per cycle at "
+                              "1 kHz, beyond what the 0.5 m/s velocity clamp allows)")
+_ONE_NS_EARLY = "harmless: differs only for a fault logged exactly 1 ns before an injection (the 1e-9 s rounding margin)"
 _ANCHOR_OVERWRITTEN = "equivalent: __init__ calls set_impedance(impedance, 0.0) on the next line, which sets the anchor to 0"
 HARMLESS: dict[tuple[str, str], str] = {
     ("teleop/pid.py", "if integral >= limit_i:"): _AT_THE_INTEGRAL_LIMIT,
@@ -80,8 +90,6 @@ HARMLESS: dict[tuple[str, str], str] = {
     ("teleop/switching.py", "if near and progress <= 1.0:"): _RAMP_AT_ITS_END,
     ("teleop/switching.py", "if near and progress < 2.0:"): _RAMP_AT_ITS_END,
     ("teleop/switching.py", "elif not near and progress >= 0.0:"): _RAMP_AT_ITS_END,
-    ("teleop/switching.py", "if slave_input >= cap:"): _AT_THE_FORCE_CAP,
-    ("teleop/switching.py", "elif slave_input <= -cap:"): _AT_THE_FORCE_CAP,
 }
 
 # tests left out of a module's check, by node id prefix: whole runs of the shipped configs, which

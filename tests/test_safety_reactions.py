@@ -216,6 +216,31 @@ def test_a_reading_exactly_as_old_as_the_limit_is_not_stale_and_older_is():
     assert r.supervisor.zero_effort() == (True, True)
 
 
+@pytest.mark.parametrize("which", [1, 2, 3])
+def test_one_stale_reading_alone_is_found(which):
+    # only one reading old (the slave, the master's sensor, the slave's sensor); the forces far from 0
+    r = rig("vcan_mva")
+    for k in range(10):
+        assert not r.cycle(k, *r.readings(k * r.dt, hand_n=(2.0,), tissue_n=(-3.0,)))
+    readings = list(r.readings(0.010, hand_n=(2.0,), tissue_n=(-3.0,)))
+    readings[which] = readings[which]._replace(timestamp_s=0.004)
+    assert r.cycle(10, *readings)
+    assert r.kinds() == {("stale", ["master", "slave", "master_ft", "slave_ft"][which])}
+
+
+def test_the_heart_position_is_watched_at_every_full_check():
+    from drivers import TrackedPosition
+
+    for value, stamp, kind in ((math.nan, 0.010, "non_finite"), (0.01, 0.0, "stale"), (math.inf, 0.010, "non_finite")):
+        r = rig("vcan_mva")
+        for k in range(11):
+            readings = list(r.readings(k * r.dt))
+            readings[4] = TrackedPosition(k * r.dt if k < 10 else stamp, (0.01 if k < 10 else value,))
+            r.cycle(k, *readings)
+        assert r.kinds() == {(kind, "heart_tracker")}, (value, stamp)
+        assert r.first(kind) == 10
+
+
 def test_a_non_finite_reading_is_named_and_its_robot_gets_zero_effort():
     r = rig("vcan_mva")
     _quiet(r, range(3))
