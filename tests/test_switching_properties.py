@@ -161,3 +161,19 @@ def test_out_of_contact_the_slave_ignores_the_tissue_force():
 def test_a_new_axis_commands_no_force_and_is_out_of_contact():
     axis = _axis(force_limit_n=2.0)
     assert axis.commanded_force_n == 0.0 and axis.in_contact is False and axis.blend_weight == 0.0
+
+
+@pytest.mark.parametrize("limit", [None, 1.0])
+def test_a_follow_axis_is_the_two_free_models_fed_the_hand_force_and_the_capped_scaled_one(limit):
+    from teleop.impedance import ReferenceModel
+    from teleop.switching import FollowAxis
+
+    axis = FollowAxis(Z_M1, Z_S1, K_F, DT, force_limit_n=limit)
+    master, slave = ReferenceModel(Z_M1, DT), ReferenceModel(Z_S1, DT)
+    cap = float("inf") if limit is None else limit
+    for k in range(200):
+        f_h = 3.0 if k < 100 else -3.0
+        commanded = max(-cap, min(cap, K_F * f_h))
+        assert axis.step(f_h, 0.7) == (master.step(f_h), slave.step(commanded))  # the tissue force is not used
+        assert axis.commanded_force_n == commanded
+    assert axis.master.impedance == Z_M1 and axis.slave.impedance == Z_S1
