@@ -22,8 +22,10 @@ survivors the README names as harmless are listed in HARMLESS below with the rea
 not in it is marked NEW. The exit status is 1 if the score over the modules run is below 95 % or
 a survivor is not accounted for, else 0.
 
-How long (this project's 2-core machine, `--max-children 2`, another agent's load on the same cores):
-pid, impedance, contact and e2e together take about 2 minutes (15-55 s each).
+How long (this project's 2-core machine, `--max-children 2`, other agents' load on the same cores):
+pid about 60 s, impedance 50 s, contact 25 s, e2e 35 s, switching 60 s; safety about 25 minutes
+(1030 mutants; its tests drive a controller and supervisor for hundreds of cycles per example).
+`--modules` runs some of them; `--rerun-alive` tests again only what the last run left alive.
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ _SIGN_IN_A_FINITENESS_SUM = ("equivalent: the sum only tells whether every term 
                              "exactly when every term is (the readings are far from overflow; inf - inf is NaN)")
 _FINITE_OFFSET = "equivalent: a finite start value or term in the finiteness sum keeps it finite or not as before"
 _ONLY_THE_LAST_IS_NONE = "equivalent: only the heart reading can be None, and it is the last one looked at"
+_WIDER_GATE = ("equivalent: the check's quick test only decides whether to look closer; the mutant looks closer more "
+               "often, and the closer look, unchanged, decides")
 _GATED_EDGE = ("harmless: this diagnosis runs only after the check found a reading beyond its limit (and the supervisor "
                "trips on that one); the mutant adds a second fault for another reading exactly at its limit in the same "
                "cycle")
@@ -195,8 +199,13 @@ def run_module(module: str, max_children: int, keep: bool, report_only: bool = F
     work = _write_workdir(module, tests)
     meta_path = work / "mutants" / (module + ".meta")
     again: list[str] = []
-    if rerun_alive and meta_path.exists():  # only the mutants the last run left alive (tests were added)
-        again = [n for n, c in json.loads(meta_path.read_text())["exit_code_by_key"].items() if c not in KILLED | TIMEOUT]
+    previous: dict[str, int] = {}
+    if rerun_alive and meta_path.exists():
+        # Only the mutants the last run left alive, after tests were added (an added test cannot revive
+        # a killed mutant). mutmut forgets every result of a changed test file, so the others are
+        # taken from the last run.
+        previous = json.loads(meta_path.read_text())["exit_code_by_key"]
+        again = [n for n, c in previous.items() if c not in KILLED | TIMEOUT]
     elif not keep and not report_only:
         shutil.rmtree(work / "mutants", ignore_errors=True)
     start = time.monotonic()
@@ -210,6 +219,9 @@ def run_module(module: str, max_children: int, keep: bool, report_only: bool = F
     if code != 0 or not meta_path.exists():
         sys.exit(f"mutmut failed on {module} (exit {code}); its output: {log}")
     meta = json.loads(meta_path.read_text())
+    if again:
+        meta["exit_code_by_key"] = {n: (meta["exit_code_by_key"].get(n) if n in again else c) for n, c in previous.items()}
+        meta_path.write_text(json.dumps(meta, indent=4))
     alive = []
     for name, exit_code in meta["exit_code_by_key"].items():
         result.mutants += 1
