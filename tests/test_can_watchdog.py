@@ -198,7 +198,7 @@ def test_the_slave_node_silenced_in_contact_ends_at_rest_with_the_tissue_safe():
         result = service.run()
     finally:
         service.shutdown()
-    assert result.safety_state == "retreat" and result.faults[0].kind == "stale"
+    assert result.safety_state == "retreat" and result.faults[0].kind == "frames_lost"  # its reply missing at once
     assert plant.held and plant.velocity_m_s == 0.0
     # it coasts on its last command for the watchdog's 10 ms (about 0.35 mm at the 35 mm/s it follows
     # the heart with), stops in a further 0.04 mm and is braked within 40 ms of the silence, still
