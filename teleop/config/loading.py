@@ -117,9 +117,7 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     loads: dict[str, BusLoad] = {}
     warnings: list[str] = []
     if not issues:
-        from teleop.stability import (
-            check_rates,  # late import: stability needs the parsed devices
-        )
+        from teleop.stability import check_rates  # late import: stability imports this package
 
         issues += check_rates(run, world, devices, simulated)
         issues += checks.check_retreat(run, world)
