@@ -58,24 +58,23 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_RUNTIME
 
 
-def _non_negative_seed(text: str) -> int:
-    try:
-        seed = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 0 <= seed <= 2**32 - 1:
-        raise argparse.ArgumentTypeError(f"{seed} is outside 0..4294967295 (the random generators' seeds)")
-    return seed
-
-
-def _positive_int(text: str) -> int:
+def _whole_number(text: str, low: int, high: int, what: str) -> int:
+    """An option's whole number within ``low..high``, or argparse's error (exit 2) saying which rule."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"{value} is outside {low}..{high} ({what})")
     return value
+
+
+def _non_negative_seed(text: str) -> int:
+    return _whole_number(text, 0, 2**32 - 1, "the random generators' seeds")
+
+
+def _positive_int(text: str) -> int:
+    return _whole_number(text, 1, 2**31 - 1, "at least 1")
 
 
 def _version() -> str:
