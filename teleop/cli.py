@@ -256,7 +256,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     loaded = _load(args.config, overrides, simulate=args.backend == "sim")
     run = loaded.run
     out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
-    results.prepare_output_dir(out, option="--out", force=args.force, marker=results.RUN_MARKER, what="run")
+    option = "--out" if args.out is not None else "the default --out"
+    results.prepare_output_dir(out, option=option, force=args.force, marker=results.RUN_MARKER, what="run")
     service = Service(loaded, output_dir=out, source=str(args.config))
     try:
         service.build()
@@ -448,7 +449,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
     out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
-    results.prepare_output_dir(out, option="--out", force=args.force, marker="trials.jsonl", what="study")
+    option = "--out" if args.out is not None else "the default --out"
+    results.prepare_output_dir(out, option=option, force=args.force, marker="trials.jsonl", what="study")
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     bar: Any = None
 

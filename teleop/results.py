@@ -49,10 +49,10 @@ def prepare_output_dir(out: Path, *, option: str, force: bool, marker: str, what
             listed = ", ".join(contents[:4]) + (", ..." if len(contents) > 4 else "")
             if not force:
                 raise ResultsError(f"{option} {out}: already holds files ({listed}); a {what} never overwrites "
-                                   f"results: pass --force to replace that {what}, or choose another {option}")
+                                   f"results: pass --force to replace that {what}, or give another directory with --out")
             if marker not in contents:
                 raise ResultsError(f"{option} {out}: holds files that are not a {what}'s ({listed}; no {marker}); "
-                                   f"--force replaces only a previous {what}: choose another {option}")
+                                   f"--force replaces only a previous {what}: give another directory with --out")
             try:
                 shutil.rmtree(out)
             except OSError as exc:
