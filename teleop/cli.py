@@ -256,8 +256,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     loaded = _load(args.config, overrides, simulate=args.backend == "sim")
     run = loaded.run
     out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
-    option = "--out" if args.out is not None else "the default --out"
-    results.prepare_output_dir(out, option=option, force=args.force, marker=results.RUN_MARKER, what="run")
+    results.prepare_output_dir(out, option=_out_option(args), force=args.force, marker=results.RUN_MARKER, what="run")
     service = Service(loaded, output_dir=out, source=str(args.config))
     try:
         service.build()
@@ -311,6 +310,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
 
 
+def _out_option(args: argparse.Namespace) -> str:
+    """How a refusal names the results directory: the user's --out, or the one chosen for them."""
+    return "--out" if args.out is not None else "the default --out"
+
+
 def _check_telemetry_space(service: Any, out: Path) -> None:
     """Refuse a run whose telemetry cannot fit on the disk; announce a large one (teleop.results)."""
     from teleop import results
@@ -319,7 +323,7 @@ def _check_telemetry_space(service: Any, out: Path) -> None:
     if not run.telemetry.enabled:
         return
     cycles = int(round(run.duration_s * run.controller.rate_hz))
-    columns = len(service.telemetry_columns()) + (1 if run.safety.enabled else 0)  # safety_state: after start()
+    columns = len(service.telemetry_columns())
     needed = results.telemetry_bytes(results.expected_rows(cycles, run.telemetry.decimation), columns)
     warning = results.check_disk_space(out, needed, f"the telemetry of {run.duration_s:g} s at "
                                                     f"{run.controller.rate_hz:g} Hz")
@@ -449,8 +453,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
     out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
-    option = "--out" if args.out is not None else "the default --out"
-    results.prepare_output_dir(out, option=option, force=args.force, marker="trials.jsonl", what="study")
+    results.prepare_output_dir(out, option=_out_option(args), force=args.force, marker="trials.jsonl", what="study")
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     bar: Any = None
 

@@ -259,7 +259,7 @@ class Service:
 
     def telemetry_columns(self) -> list[str]:
         truth = [f"truth_{n}" for n in getattr(self.world, "truth_names", ())]
-        safety = ["safety_state"] if self.supervisor is not None else []
+        safety = ["safety_state"] if self.run_config.safety.enabled else []  # start() builds the supervisor then
         return ["cycle", *self.controller.columns, *truth, *safety]
 
     # -- the loop -------------------------------------------------------------------------------
