@@ -133,6 +133,10 @@ def main() -> None:
     for line in histogram("lateness of cycle starts", lateness / period):
         print(line)
     print("mean per part (ms): " + ", ".join(f"{name} {1e3 * parts[:, i].mean():.3f}" for i, name in enumerate(PARTS)))
+    over = work > period
+    if over.any():  # where the time of the overrunning cycles goes, beyond the few slowest
+        print(f"mean per part of the {int(over.sum())} cycles whose work exceeds the period (ms): "
+              + ", ".join(f"{name} {1e3 * parts[over, i].mean():.3f}" for i, name in enumerate(PARTS)))
     print(f"the {args.slowest} slowest cycles:")
     for k in sorted(np.argsort(work)[-args.slowest:]):
         print(describe_cycle(int(k), parts[k], lateness[k], period))

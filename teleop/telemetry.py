@@ -8,14 +8,20 @@ as is. The columns are listed in the README.
 Speed and safety: the control loop packs each row's values as doubles into a preallocated buffer
 (``struct``, the cheapest conversion of Python floats there is, and the row's float objects can be
 freed at once). Every ``block_rows`` rows the buffer is handed to a writer thread, which views it as
-an array, formats it with polars (its CSV writer runs in native code without holding the GIL, so
-formatting overlaps the loop on the second core) and flushes the file. A crash therefore loses at
-most the block being filled.
+an array and has polars format it into a scratch file beside the CSV (``telemetry.csv.part``), which
+it then appends to the CSV with one ``copy_file_range``. Both run in native code without the GIL, so
+formatting overlaps the loop on the second core. Handing polars the open Python file instead made it
+call the file's ``write`` with the GIL held for each piece: the control loop waited for the GIL up
+to 4 ms at each block (a missed deadline on the wall clock) and lockstep ran a third slower. A
+crash loses at most the block being filled and the one being appended.
 """
 
 from __future__ import annotations
 
+import io
+import os
 import queue
+import shutil
 import struct
 import threading
 from pathlib import Path
@@ -37,6 +43,7 @@ class TelemetryWriter:
         self._buffer = bytearray(self._block_bytes)  # the block being filled, row after row
         self._filled = 0  # bytes of it filled
         self._queue: queue.Queue[tuple[int, bytearray] | None] = queue.Queue(maxsize=64)
+        self._part_path = self.path.with_name(self.path.name + ".part")
         self._file = open(self.path, "wb")
         self._file.write((",".join(self.columns) + "\n").encode())
         self._file.flush()
@@ -76,6 +83,7 @@ class TelemetryWriter:
         self._queue.put(None)
         self._thread.join()
         self._file.close()
+        self._part_path.unlink(missing_ok=True)
         if self._error is not None:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
 
@@ -88,8 +96,8 @@ class TelemetryWriter:
             try:
                 block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
                 frame = pl.DataFrame(block, schema=self.columns, orient="row")
-                frame.write_csv(self._file, include_header=False, float_precision=None, null_value="NaN")
-                self._file.flush()
+                frame.write_csv(self._part_path, include_header=False, float_precision=None, null_value="NaN")
+                _append_file(self._part_path, self._file)
                 self.rows_written += rows
             except BaseException as exc:  # surfaced to the loop at its next flush
                 self._error = exc
@@ -100,3 +108,23 @@ class TelemetryWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _append_file(source: Path, target: io.BufferedWriter) -> None:
+    """Append the whole of ``source`` to ``target`` (flushed, at its end), in the kernel where it can."""
+    with open(source, "rb") as src:
+        size = os.fstat(src.fileno()).st_size
+        copied = 0
+        try:  # Linux; elsewhere, or on a file system without it, a buffered copy
+            while copied < size:
+                done = os.copy_file_range(src.fileno(), target.fileno(), size - copied)
+                if done == 0:
+                    break
+                copied += done
+        except (AttributeError, OSError):
+            if copied:
+                raise
+        if copied < size:
+            src.seek(copied)
+            shutil.copyfileobj(src, target, 1 << 20)
+            target.flush()
