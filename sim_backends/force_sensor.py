@@ -54,10 +54,11 @@ from sim_backends.world import WORLD_AXES, PhysicsStepListener, world_from
 #: the noise is drawn from the generator in blocks of this many samples (the realization: a tare
 #: discards the rest of the block it falls in) ...
 _BLOCK: Final = 4096
-#: ... and computed ahead in chunks of this many, a block's eighth at a time: a whole block's
-#: refill cost milliseconds at once inside one control cycle (a missed deadline on the wall clock);
-#: a chunk costs an eighth of it, and the numbers drawn are the same
-_CHUNK: Final = 512
+#: ... and computed ahead in chunks of this many, a block's 64th at a time: a whole block's
+#: refill cost milliseconds at once inside one control cycle (a missed deadline on the wall clock),
+#: and an eighth of one still took a whole 1 kHz cycle's budget every 51 cycles (the p99 of the
+#: lateness); the numbers drawn are the same whatever the chunk
+_CHUNK: Final = 64
 _new_wrench: Final = tuple.__new__  # Wrench from a 7-item sequence without the NamedTuple's Python-level __new__
 
 
@@ -183,7 +184,7 @@ class SimForceSensor(ForceSensor):
         noise = self.world.config.noise
         force_var = noise.variance_n2 if config.noise_variance_n2 is None else config.noise_variance_n2
         torque_var = noise.torque_variance_nm2 if config.torque_noise_variance_nm2 is None else config.torque_noise_variance_nm2
-        self._sigma = np.sqrt([force_var] * 3 + [torque_var] * 3)
+        self._sigma: list[float] = np.sqrt([force_var] * 3 + [torque_var] * 3).tolist()
         self._rng = np.random.default_rng([self.world.seed, zlib.crc32(name.encode())])
         self._drawn_in_block = 0  # samples of the current block drawn so far (a multiple of _CHUNK)
         g = self.world.gravity_m_s2
@@ -225,20 +226,38 @@ class SimForceSensor(ForceSensor):
 
     def _refill_blocks(self) -> None:
         """The next chunk of samples computed ahead (the generator fills arrays in order, so a block
-        drawn a chunk at a time is the block drawn at once)."""
+        drawn a chunk at a time is the block drawn at once).
+
+        Only the draw is numpy's; the rest is a loop over Python floats (compiled), the same IEEE
+        operations in the same order as the array expressions it replaced: those were a dozen
+        numpy calls on a few hundred numbers, whose call overheads made a refill cost half a
+        millisecond inside a wall-clock cycle."""
         chain = self._chain
-        noise = self._rng.standard_normal((_CHUNK, 6)) * self._sigma
+        # typed locals: the compiled loop then works on unboxed doubles
+        drawn: list[float] = self._rng.standard_normal(_CHUNK * 6).tolist()  # row-major: (_CHUNK, 6)
         self._drawn_in_block = (self._drawn_in_block + _CHUNK) % _BLOCK
+        sigma = self._sigma
         # Only the undriven channels are final here (the driven ones are computed per sample).
-        undriven = self._undriven
-        raw = (np.asarray(self._constant_truth) + np.asarray(self.config.bias))[undriven] + noise[:, undriven]
-        limit = np.asarray(self.rated_range)[undriven]
-        chain.saturated_ahead = (np.abs(raw) >= limit).sum(axis=1).tolist()  # driven channels are counted per sample
-        outputs = self._clip_and_quantize(raw, undriven) - np.asarray(chain.offset)[undriven]
-        for block, column in zip(chain.undriven_blocks, outputs.T):
-            block[:] = column.tolist()
+        saturated = [0] * _CHUNK
+        for block, c in zip(chain.undriven_blocks, self._undriven):
+            truth: float = self._constant_truth[c] + self.config.bias[c]
+            limit: float = self.rated_range[c]
+            resolution: float = self.resolution[c]
+            offset: float = chain.offset[c]
+            sigma_c: float = sigma[c]
+            outputs = [0.0] * _CHUNK
+            for row in range(_CHUNK):
+                raw: float = truth + drawn[6 * row + c] * sigma_c
+                if abs(raw) >= limit:  # driven channels are counted per sample
+                    saturated[row] += 1
+                    raw = limit if raw > 0.0 else -limit
+                outputs[row] = math.floor(raw / resolution + 0.5) * resolution - offset
+            block[:] = outputs
+        chain.saturated_ahead = saturated
         for ch in chain.channels:
-            ch.noise[:] = noise[:, ch.index].tolist()
+            i = ch.index
+            sigma_i: float = sigma[i]
+            ch.noise[:] = [drawn[6 * row + i] * sigma_i for row in range(_CHUNK)]
         chain.block_row = 0
 
     def _discard_rest_of_block(self) -> None:
