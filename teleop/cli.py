@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -199,14 +200,39 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None,
                    help="results directory (default runs/NAME_study); it must be empty or new, unless --force")
     _force_option(p, "study")
-    p.add_argument("--jobs", type=_positive_int, default=None,
-                   help="trials run at once, one process each (default: one per CPU)")
+    _engine_options(p, "trials", extra_flags=("--jobs",))
     p.add_argument("--keep-telemetry", action="store_true",
                    help="keep every trial's telemetry (default: the first seed's pair only, for the figures)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _backend_option(p)
     p.set_defaults(handler=cmd_study)
+
+    p = sub.add_parser("sweep", help="run a design of points (grid or random) over seeds, on Dask; maps of the metrics",
+                       description="Run every point of a sweep file (a base configuration, fixed overrides, a grid "
+                                   "or random design of dotted paths, seeds) on a Dask local cluster or scheduler; "
+                                   "DIR/results.parquet gets one row per point and seed as each finishes (a rerun "
+                                   "runs only the points not yet in it), then the maps and DIR/sweep.md.")
+    p.add_argument("sweep", type=Path, help="the sweep file, a YAML file (see sweeps/)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="results directory (default runs/NAME_sweep, NAME the sweep file's); new, empty, or a "
+                        "previous run of a sweep, which is resumed")
+    _engine_options(p, "points")
+    p.add_argument("--keep-telemetry", action="store_true",
+                   help="keep every point's run directory (telemetry, metrics) under DIR/telemetry/ (default: "
+                        "each is deleted once its metrics are in the table)")
+    p.add_argument("--no-maps", action="store_true", help="do not draw the maps and sweep.md")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_sweep)
     return parser
+
+
+def _engine_options(parser: argparse.ArgumentParser, what: str, extra_flags: tuple[str, ...] = ()) -> None:
+    parser.add_argument("--workers", *extra_flags, dest="workers", type=_positive_int, default=None,
+                        help=f"{what} run at once on the local Dask cluster, one worker process each (default: one "
+                             "per CPU); ignored with a scheduler")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a running Dask scheduler (tcp://HOST:PORT, started with `dask scheduler`) to submit "
+                             f"the {what} to, instead of a local cluster (default: DASK_SCHEDULER_ADDRESS if set)")
 
 
 def cmd_devices(args: argparse.Namespace) -> int:
@@ -335,34 +361,53 @@ def cmd_dbc(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from teleop import results
-    from teleop.service import Service
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     loaded = _load(args.config, overrides, simulate=args.backend == "sim")
     run = loaded.run
     out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
     results.prepare_output_dir(out, option=_out_option(args), force=args.force, marker=results.RUN_MARKER, what="run")
-    service = Service(loaded, output_dir=out, source=str(args.config))
+    return execute_run(loaded, out, str(args.config), progress=not args.no_progress, plots=not args.no_plots).exit_code
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended: its exit status, its metrics (None if none were computed), and why it did
+    not end well ('' when it did): the failure, what stopped it, or the first safety fault."""
+
+    exit_code: int
+    metrics: dict[str, Any] | None
+    message: str = ""
+
+
+def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, plots: bool = True) -> RunOutcome:
+    """Run a validated configuration into the prepared directory ``out``, as ``teleop run`` does
+    (a sweep's points run through this too, so that their metrics are a plain run's)."""
+    from teleop import results
+    from teleop.service import Service
+
+    run = loaded.run
+    service = Service(loaded, output_dir=out, source=source)
     try:
         service.build()
         _check_telemetry_space(service, out)
     except RuntimeError as exc:  # a bus that will not open: the hardware, not the configuration
         service.shutdown()
         print(f"run failed: {exc}", file=sys.stderr)
-        return EXIT_RUNTIME
+        return RunOutcome(EXIT_RUNTIME, None, f"run failed: {exc}")
     except BaseException:
         service.shutdown()
         raise
     # written first: it marks the directory as a run's (``--force`` replaces only such a directory)
     (out / results.RUN_MARKER).write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
     _warn_if_fallback_build()
-    progress = None if args.no_progress else _progress_bar(run.name)
+    bar = _progress_bar(run.name) if progress else None
     failure: str | None = None
     from teleop.config import ConfigError
 
     try:
         service.start()
-        service.run(out / "telemetry.csv", progress)
+        service.run(out / "telemetry.csv", bar)
     except ConfigError:  # a realtime option refused at the run's start: exit 2, nothing ran
         raise
     except Exception as exc:  # noqa: BLE001 - the run's record is still written below; nothing recorded is lost
@@ -374,30 +419,32 @@ def cmd_run(args: argparse.Namespace) -> int:
             service.shutdown()
         except Exception as exc:  # noqa: BLE001 - every step ran; report the first failure, keep the run's result
             print(f"shutdown incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
-        if progress is not None:
-            progress.close()  # type: ignore[attr-defined]
+        if bar is not None:
+            bar.close()  # type: ignore[attr-defined]
     result = service.result
     if result is None:  # start() failed: no cycle ran, nothing was recorded
-        return EXIT_RUNTIME
+        return RunOutcome(EXIT_RUNTIME, None, f"run failed: {failure}")
     _write_safety(result, loaded, out / "safety.json")
     # what only the run itself knows, kept beside its telemetry for `teleop report`
     record = {"stopped_by": failure if failure is not None else result.stopped_by,
               "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s,
               **result.wall_clock_metrics(run.controller.period_s)}
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
-    metrics = _report(out, out / "telemetry.csv", loaded, record, plots=not args.no_plots)
+    metrics = _report(out, out / "telemetry.csv", loaded, record, plots=plots)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if failure is not None:
-        return EXIT_RUNTIME
+        return RunOutcome(EXIT_RUNTIME, metrics, f"run failed: {failure}")
     if result.stopped_by is not None:
         print(f"stopped early by {result.stopped_by}", file=sys.stderr)
-        return EXIT_SIGNAL.get(result.stopped_by, EXIT_RUNTIME)
+        return RunOutcome(EXIT_SIGNAL.get(result.stopped_by, EXIT_RUNTIME), metrics, f"stopped early by {result.stopped_by}")
     if result.faults:
         print(f"safety fault latched ({result.safety_state}): {result.faults[0]}", file=sys.stderr)
         for fault in result.faults[1:]:
             print(f"  then: {fault}", file=sys.stderr)
-        return EXIT_SAFETY_FAULT
-    return EXIT_OK if metrics is not None else EXIT_RUNTIME
+        return RunOutcome(EXIT_SAFETY_FAULT, metrics, f"safety fault latched ({result.safety_state}): {result.faults[0]}")
+    if metrics is None:
+        return RunOutcome(EXIT_RUNTIME, None, "no metrics: the run recorded no telemetry")
+    return RunOutcome(EXIT_OK, metrics)
 
 
 def _out_option(args: argparse.Namespace) -> str:
@@ -546,7 +593,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     loaded = _load(args.config, args.overrides, simulate=args.backend == "sim")
     out = args.out if args.out is not None else Path("runs") / f"{loaded.run.name}_study"
     results.prepare_output_dir(out, option=_out_option(args), force=args.force, marker="trials.jsonl", what="study")
-    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    jobs = args.workers if args.workers is not None else (os.cpu_count() or 1)
     bar: Any = None
 
     def progress(done: int, total: int) -> None:
@@ -559,7 +606,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     try:
         result = study.run_study(args.config, args.trials, out, overrides=tuple(args.overrides),
-                                 simulate=args.backend == "sim", jobs=jobs, keep_telemetry=args.keep_telemetry,
+                                 simulate=args.backend == "sim", jobs=jobs, scheduler=args.scheduler,
+                                 keep_telemetry=args.keep_telemetry,
                                  progress=None if args.no_progress else progress)
     except ConfigError:
         raise
@@ -574,6 +622,26 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar.close()
     print(study.markdown_tables(result))
     print(f"results in {out}/ (study.json, study.md, fig10_baseline.png, fig11_compensated.png)")
+    return EXIT_OK
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Exit 0 when every point has its row (refused, failed and safety points are results too)."""
+    from teleop.sweep.runner import print_progress_bar, run_sweep
+
+    out = args.out if args.out is not None else Path("runs") / f"{args.sweep.stem}_sweep"
+    update, close = print_progress_bar(args.sweep.stem) if not args.no_progress else (None, lambda: None)
+    try:
+        summary = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,
+                            keep_telemetry=args.keep_telemetry, progress=update, maps_too=not args.no_maps,
+                            announce=lambda text: print(text, file=sys.stderr))
+    finally:
+        close()
+    counts = ", ".join(f"{n} {status}" for status, n in summary.counts.items())
+    print(f"{summary.planned} runs in the design ({summary.skipped} already in the table, {summary.ran} run now): "
+          f"{counts}")
+    print(f"results in {out}/ (results.parquet" + (", sweep.md, " + ", ".join(p.name for p in summary.images)
+                                                   if summary.images else "") + ")")
     return EXIT_OK
 
 

@@ -35,11 +35,9 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 import os
 import shutil
 from collections.abc import Callable, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,6 +46,12 @@ import numpy as np
 
 from teleop import analysis
 from teleop.config import ConfigError, ConfigIssue, LoadedConfig, load_config
+from teleop.sweep import engine
+
+# The engine's pool and completion order, under the names of the process pool they replaced (tests
+# put an in-process pool in their place).
+ProcessPoolExecutor = engine.Pool
+as_completed = engine.as_completed
 
 CONDITIONS = ("compensated", "baseline")
 #: Tables 6 and 7 of the paper (5 participants x 10 trials; mean, std) and its paired t-tests' p-values
@@ -212,9 +216,10 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run_study(config: str | os.PathLike[str], trials: int | None, out: Path, *, overrides: tuple[str, ...] = (),
-              simulate: bool = False, jobs: int = 1, keep_telemetry: bool = False,
+              simulate: bool = False, jobs: int = 1, scheduler: str | None = None, keep_telemetry: bool = False,
               progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run every trial (``jobs`` at a time, in worker processes), score them, write ``study.json``,
+    """Run every trial on the sweep's engine (``teleop.sweep.engine``: ``jobs`` at a time on a local
+    Dask cluster, or on the workers of ``scheduler``), score them, write ``study.json``,
     ``study.md``, the figures, and ``trials.jsonl`` (each trial's score as it finishes).
 
     ``trials`` per condition, or the config's ``study.trials`` if None. Raises ``ConfigError`` if
@@ -237,11 +242,12 @@ def run_study(config: str | os.PathLike[str], trials: int | None, out: Path, *, 
     scores: list[dict[str, Any]] = []
     if progress is not None:
         progress(0, len(todo))  # valid, and starting
-    # Spawned, not forked, workers: a fork copies the parent's threads' locks (polars' thread pool,
-    # a telemetry writer) held mid-operation, and the child can deadlock on them.
-    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+    # The local cluster's workers are spawned, not forked (Dask's default): a fork copies the parent's
+    # threads' locks (polars' thread pool, a telemetry writer) held mid-operation, and the child can
+    # deadlock on them. The config's path is made absolute: a worker's working directory is its own.
+    with ProcessPoolExecutor(max_workers=max(1, jobs), scheduler=scheduler) as pool:
         futures = [
-            pool.submit(run_trial, str(config), trial, tuple(overrides), simulate,
+            pool.submit(run_trial, str(Path(config).resolve()), trial, tuple(overrides), simulate,
                         str(out / "trials" / f"{trial.condition}_seed{trial.seed}"),
                         keep_telemetry or trial.seed == first_seed)
             for trial in todo

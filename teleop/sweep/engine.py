@@ -1,0 +1,109 @@
+"""Where the work runs: a Dask local cluster on 127.0.0.1, or a running scheduler when one is named.
+
+``Pool`` is what ``teleop sweep`` and ``teleop study`` submit to: ``submit(fn, *args)`` returns a
+Dask future (``pure=False``: two equal submissions are two runs), and ``as_completed`` yields them
+as they finish. By default a ``LocalCluster`` of worker processes, one per CPU, each with one
+thread and one BLAS thread, every server of it (scheduler, workers, nannies) on 127.0.0.1 and no
+dashboard; with ``scheduler`` (or ``DASK_SCHEDULER_ADDRESS``) the client connects to that
+scheduler instead, whose workers were started with ``dask worker``. A worker that dies while it
+runs a task (killed, out of memory) loses nothing: the scheduler reruns its task on another worker,
+up to ``distributed.scheduler.allowed-failures`` times (3 by default), after which the task's
+future raises ``KilledWorker``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from distributed import Client, Future, LocalCluster
+from distributed import as_completed as as_completed  # re-exported: the pool's futures finish through it
+
+#: one BLAS/OpenMP thread per worker: the workers are the parallelism, one per CPU
+BLAS_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: how long to wait for a named scheduler to answer
+CONNECT_TIMEOUT_S = 30
+
+
+def scheduler_address(option: str | None) -> str | None:
+    """The scheduler to use: the option, else ``DASK_SCHEDULER_ADDRESS``, else None (a local cluster)."""
+    return option or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+
+
+def limit_blas_threads() -> None:
+    """One BLAS thread in this process. The local cluster's workers start with the environment set
+    (effective before numpy loads its BLAS); a worker started by hand gets the variables here, for
+    the libraries it has not loaded yet (start ``dask worker`` with them set to be sure)."""
+    for name, value in BLAS_THREAD_ENV.items():
+        os.environ.setdefault(name, value)
+
+
+@contextlib.contextmanager
+def registry_snapshot() -> Iterator[None]:
+    """The backend registry read once for a block of work, instead of at every lookup.
+
+    ``drivers.registry.get_backend`` reads every entry point's distribution metadata at each call
+    (about 10 ms per backend, so a configuration's load costs a second or two); planning a sweep
+    loads one configuration per point, and a worker one per run. Within the block the registry is
+    what it was at its start (nothing registers backends during a sweep); after it, as it was.
+    """
+    from drivers import registry
+
+    scan = registry.available_backends
+    snapshot = scan()
+    registry.available_backends = lambda: dict(snapshot)  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        registry.available_backends = scan  # type: ignore[assignment]
+
+
+class Pool:
+    """A Dask client, with a local cluster of its own unless ``scheduler`` names one (a context manager)."""
+
+    def __init__(self, *, max_workers: int | None = None, scheduler: str | None = None) -> None:
+        self.workers = max(1, max_workers if max_workers is not None else (os.cpu_count() or 1))
+        self.address = scheduler_address(scheduler)
+        self.cluster: LocalCluster | None = None
+        self.client: Client | None = None
+
+    def __enter__(self) -> Pool:
+        try:
+            if self.address is not None:
+                self.client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
+            else:
+                self.cluster = LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=None, worker_dashboard_address=None, silence_logs=logging.ERROR,
+                    env=dict(BLAS_THREAD_ENV))
+                self.client = Client(self.cluster)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        assert self.client is not None, "submit inside `with Pool(...)`"
+        return self.client.submit(fn, *args, pure=False)
+
+    def describe(self) -> str:
+        """Where the work runs, for the user."""
+        if self.address is not None:
+            assert self.client is not None
+            n = len(self.client.scheduler_info().get("workers", {}))
+            return f"scheduler {self.address} ({n} workers)"
+        return f"local cluster of {self.workers} worker process{'es' if self.workers != 1 else ''} on 127.0.0.1"
