@@ -3,8 +3,8 @@
 ``Pool`` is what ``teleop sweep`` and ``teleop study`` submit to: ``submit(fn, *args)`` returns a
 Dask future (``pure=False``: two equal submissions are two runs), and ``as_completed`` yields them
 as they finish. By default a ``LocalCluster`` of worker processes, one per CPU, each with one
-thread and one BLAS thread, every server of it (scheduler, workers, nannies) on 127.0.0.1 and no
-dashboard; with ``scheduler`` (or ``DASK_SCHEDULER_ADDRESS``) the client connects to that
+thread and one BLAS thread, every server of it (scheduler, workers, nannies, HTTP endpoints) on
+127.0.0.1; with ``scheduler`` (or ``DASK_SCHEDULER_ADDRESS``) the client connects to that
 scheduler instead, whose workers were started with ``dask worker``. A worker that dies while it
 runs a task (killed, out of memory) loses nothing: the scheduler reruns its task on another worker,
 up to ``distributed.scheduler.allowed-failures`` times (3 by default), after which the task's
@@ -77,7 +77,9 @@ class Pool:
             else:
                 self.cluster = LocalCluster(
                     n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=None, worker_dashboard_address=None, silence_logs=logging.ERROR,
+                    # its HTTP endpoints (health, metrics; the dashboard if bokeh is installed) on a
+                    # free loopback port: a fixed one would collide with a second sweep's
+                    dashboard_address="127.0.0.1:0", worker_dashboard_address=None, silence_logs=logging.ERROR,
                     env=dict(BLAS_THREAD_ENV))
                 self.client = Client(self.cluster)
         except BaseException:
@@ -104,6 +106,6 @@ class Pool:
         """Where the work runs, for the user."""
         if self.address is not None:
             assert self.client is not None
-            n = len(self.client.scheduler_info().get("workers", {}))
+            n = len(self.client.nthreads())
             return f"scheduler {self.address} ({n} workers)"
         return f"local cluster of {self.workers} worker process{'es' if self.workers != 1 else ''} on 127.0.0.1"

@@ -443,13 +443,22 @@ def _band_section(frame: pl.DataFrame, parameters: Sequence[str],
                           for m, (lo, hi) in bands.items())
     lines = ["## Acceptance bands", "", f"{described}: held in {int(held['in_bands'].sum())} of {held.height} runs.", ""]
     for name in parameters:
-        if not _numeric(held[name].to_list()):
+        column = held[name].to_list()
+        if not _numeric(column):
             continue
-        edges = np.quantile(held[name].to_numpy(), [0.0, 0.25, 0.5, 0.75, 1.0])
-        lines += [f"by {name} (quartiles):", "", f"| {name} | runs | held |", "|---|---|---|"]
-        for low, high in zip(edges[:-1], edges[1:]):
-            part = held.filter((pl.col(name) >= low) & (pl.col(name) <= high))
-            share = part["in_bands"].mean() if part.height else math.nan
-            lines.append(f"| {low:.4g} .. {high:.4g} | {part.height} | {_fmt(float(share or 0.0) * 100)} % |")
+        unique = sorted(set(column))
+        if len(unique) <= 6:  # a grid axis: by value
+            bins = [(f"{_fmt(v)}", pl.col(name) == v) for v in unique]
+            lines += [f"by {name}:", ""]
+        else:  # a random design's axis: by quartile, each bin [low, high) but the last
+            edges = np.quantile(np.asarray(column, dtype=float), [0.0, 0.25, 0.5, 0.75, 1.0])
+            bins = [(f"{lo:.4g} .. {hi:.4g}", (pl.col(name) >= lo) & ((pl.col(name) < hi) if i < 3 else (pl.col(name) <= hi)))
+                    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:]))]
+            lines += [f"by {name} (quartiles):", ""]
+        lines += [f"| {name} | runs | held |", "|---|---|---|"]
+        for label, condition in bins:
+            part = held.filter(condition)
+            share = float(part["in_bands"].mean() or 0.0) if part.height else math.nan
+            lines.append(f"| {label} | {part.height} | {_fmt(share * 100)} % |")
         lines.append("")
     return lines

@@ -26,12 +26,18 @@ STATUSES = (OK, REFUSED, FAILED, SAFETY)
 LOOP_WALL = "loop_wall_s"
 
 
-def numeric_metrics(metrics: dict[str, Any]) -> dict[str, float | int]:
-    """Every metric that is a number (not a flag, a name, a list or missing)."""
-    out: dict[str, float | int] = {}
+def numeric_metrics(metrics: dict[str, Any]) -> dict[str, float | int | None]:
+    """Every metric that is a number (not a flag, a name, a list), as metrics.json has it: a
+    non-finite one (NaN: no contact, no HFCS) is null there, and here."""
+    import numpy as np
+
+    from teleop.analysis import metrics_to_json
+
+    as_json = metrics_to_json(metrics)
+    out: dict[str, float | int | None] = {}
     for key, value in metrics.items():
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            out[LOOP_WALL if key == "wall_s" else key] = value
+        if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)):
+            out[LOOP_WALL if key == "wall_s" else key] = as_json[key]
     return out
 
 
