@@ -221,6 +221,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="keep every point's run directory (telemetry, metrics) under DIR/telemetry/ (default: "
                         "each is deleted once its metrics are in the table)")
     p.add_argument("--no-maps", action="store_true", help="do not draw the maps and sweep.md")
+    p.add_argument("--maps-only", action="store_true",
+                   help="run nothing: draw the maps and sweep.md of the rows already in DIR/results.parquet")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_sweep)
     return parser
@@ -634,7 +636,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         summary = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,
                             keep_telemetry=args.keep_telemetry, progress=update, maps_too=not args.no_maps,
-                            announce=lambda text: print(text, file=sys.stderr))
+                            run_points=not args.maps_only, announce=lambda text: print(text, file=sys.stderr))
     finally:
         close()
     counts = ", ".join(f"{n} {status}" for status, n in summary.counts.items())

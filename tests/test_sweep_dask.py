@@ -58,7 +58,9 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
     where = tmp_path_factory.mktemp("dask")
     address_file = where / "scheduler.json"
-    processes = [_dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+    # --no-dashboard leaves the HTTP endpoints (health, metrics), on every interface unless told
+    loopback = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
+    processes = [_dask("scheduler", "--host", "127.0.0.1", "--port", "0", *loopback,
                        "--scheduler-file", str(address_file), log=where / "scheduler.log")]
     try:
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -70,7 +72,7 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         assert address.startswith("tcp://127.0.0.1:")
         for i in range(2):
             processes.append(_dask("worker", address, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
-                                   "--no-dashboard", "--death-timeout", "60", log=where / f"worker{i}.log"))
+                                   *loopback, "--death-timeout", "60", log=where / f"worker{i}.log"))
         with Client(address, timeout=START_TIMEOUT_S) as client:
             client.wait_for_workers(2, timeout=START_TIMEOUT_S)
         yield address
@@ -120,10 +122,10 @@ def test_the_same_points_give_bit_identical_metrics_on_a_scheduler_a_local_clust
 def test_refused_failed_and_safety_points_are_rows_and_a_rerun_runs_only_new_points(
         tmp_path: Path, scheduler: str) -> None:
     """rate 5000 Hz: the checks refuse it (no run); a NaN injected into the slave's sensor: the
-    supervisor latches (safety); a duration whose telemetry cannot fit on any disk: the run fails
-    before its first cycle (failed). The sweep goes on past each."""
+    supervisor latches (safety); a duration (1e5 s) whose telemetry (about 1.5 TB) cannot fit on the
+    disk: valid, and the run fails before its first cycle (failed). The sweep goes on past each."""
     nan_fault = [{"kind": "nan", "device": "slave_sensor", "at_s": 0.25}]
-    spec = dict(grid={"controller.rate_hz": [5000, 10000], "faults": [[], nan_fault], "duration_s": [0.5, 1.0e7]})
+    spec = dict(grid={"controller.rate_hz": [5000, 10000], "faults": [[], nan_fault], "duration_s": [0.5, 1.0e5]})
     sweep = write_sweep(tmp_path / "s.yaml", **spec)
     out = tmp_path / "out"
     first = run_sweep(sweep, out, scheduler=scheduler)
@@ -137,7 +139,7 @@ def test_refused_failed_and_safety_points_are_rows_and_a_rerun_runs_only_new_poi
     safety = by[(10000, True, 0.5)]
     assert safety["status"] == "safety" and safety["exit_code"] == 3 and "non_finite on slave_sensor" in safety["message"]
     assert safety["cycles"] == 5000 and safety["max_fe_n"] is not None
-    failed = by[(10000, False, 1.0e7)]
+    failed = by[(10000, False, 1.0e5)]
     assert failed["status"] == "failed" and failed["exit_code"] == 1 and "ResultsError" in failed["message"]
     assert by[(10000, False, 0.5)]["status"] == "ok"
     assert (out / "sweep.md").read_text().count("refused") >= 1 and (out / "map_hfcs_ratio.png").exists()
@@ -195,7 +197,9 @@ def _blas_threads() -> int:
     raise AssertionError(f"{library}: no openblas_get_num_threads")
 
 
-def test_the_local_cluster_listens_on_loopback_with_one_blas_thread_per_worker() -> None:
+def test_the_local_cluster_listens_on_loopback_with_one_blas_thread_per_worker(scheduler: str) -> None:
+    """Every server this test session started listens on 127.0.0.1: the local cluster's, and the
+    scheduler's and workers' of the fixture (the `dask` commands as the README gives them)."""
     with engine.Pool(max_workers=2) as pool:
         assert pool.client is not None
         info = pool.client.scheduler_info()

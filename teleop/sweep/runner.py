@@ -51,15 +51,16 @@ def _row(point: Point, sweep: Sweep, result: dict[str, Any]) -> dict[str, Any]:
 
 def run_sweep(sweep_path: Path, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               keep_telemetry: bool = False, progress: Progress | None = None, maps_too: bool = True,
-              announce: Callable[[str], None] | None = None) -> SweepSummary:
+              run_points: bool = True, announce: Callable[[str], None] | None = None) -> SweepSummary:
     """Run the sweep ``sweep_path`` into ``out`` (resuming it); ``ConfigError`` before anything runs
-    if the sweep is invalid, ``ResultsError`` if ``out`` is not a sweep's directory."""
+    if the sweep is invalid, ``ResultsError`` if ``out`` is not a sweep's directory.
+    ``run_points=False``: run nothing, draw the maps of the rows already in the table."""
     sweep = load_sweep(sweep_path)
     points = plan_points(sweep)
     prepare_sweep_dir(out)
     table = ResultsTable(out)
     done = table.point_ids
-    todo = [p for p in points if p.point_id not in done]
+    todo = [p for p in points if p.point_id not in done] if run_points else []
     refused = [p for p in todo if p.refused is not None]
     table.append([_row(p, sweep, {"point_id": p.point_id, "status": REFUSED, "exit_code": 2, "message": p.refused,
                                   "wall_s": 0.0}) for p in refused])  # recorded, and cost no simulation
