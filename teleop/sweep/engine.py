@@ -61,6 +61,20 @@ def registry_snapshot() -> Iterator[None]:
         registry.available_backends = scan  # type: ignore[assignment]
 
 
+def warm_up() -> int:
+    """Import what a run needs (the controller, every backend, the analysis): run in each worker as
+    the pool starts, in parallel, so that no point pays a worker's first imports. Returns the pid."""
+    import teleop.analysis  # noqa: F401 - imported for its side effect: loaded once, here
+    import teleop.cli  # noqa: F401
+    import teleop.service  # noqa: F401
+    from drivers.registry import available_backends
+
+    limit_blas_threads()
+    for spec in available_backends().values():
+        spec.load()
+    return os.getpid()
+
+
 class Pool:
     """A Dask client, with a local cluster of its own unless ``scheduler`` names one (a context manager)."""
 
@@ -79,9 +93,10 @@ class Pool:
                     n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                     # its HTTP endpoints (health, metrics; the dashboard if bokeh is installed) on a
                     # free loopback port: a fixed one would collide with a second sweep's
-                    dashboard_address="127.0.0.1:0", worker_dashboard_address=None, silence_logs=logging.ERROR,
+                    dashboard_address="127.0.0.1:0", worker_dashboard_address=None, silence_logs=logging.CRITICAL,
                     env=dict(BLAS_THREAD_ENV))
                 self.client = Client(self.cluster)
+            self.client.run(warm_up)
         except BaseException:
             self.close()
             raise

@@ -417,7 +417,7 @@ def _grid_table(points: list[dict[str, Any]], parameters: Sequence[str]) -> list
         lines += ["", f"{RADIUS} (the PID loops' discrete pole radius; >= 1 is refused by the checks):", "",
                   lines[0], lines[1]]
         for y in ys:
-            lines.append(f"| {_fmt(y)} | " + " | ".join(_fmt(by[(x, y)][RADIUS]) for x in xs) + " |")
+            lines.append(f"| {_fmt(y)} | " + " | ".join(f"{by[(x, y)][RADIUS]:.6g}" for x in xs) + " |")
     return lines
 
 
