@@ -390,7 +390,8 @@ def markdown(frame: pl.DataFrame, parameters: Sequence[str], metrics: Sequence[s
             lines += ["| " + " | ".join([*parameters, metric, *extra, "ok/runs"]) + " |",
                       "|" + "---|" * (len(parameters) + 2 + len(extra))]
             for p in sorted(points, key=lambda p: [_order_key(p[name]) for name in parameters]):
-                cells = [_fmt(p[name]) for name in parameters] + [_cell(p)] + [_fmt(p.get(c, math.nan)) for c in extra]
+                cells = ([_fmt(p[name]) for name in parameters] + [_cell(p)]
+                         + [f"{p.get(c, math.nan):.6g}" for c in extra])
                 lines.append("| " + " | ".join(cells) + f" | {p['counts'][OK]}/{sum(p['counts'].values())} |")
         else:
             lines.append(f"({len(points)} points: see the map and results.parquet)")
@@ -441,7 +442,8 @@ def _band_section(frame: pl.DataFrame, parameters: Sequence[str],
     held = frame.with_columns(in_bands(frame, bands))
     described = ", ".join(f"{m} in [{_fmt(lo) if lo is not None else '-inf'}, {_fmt(hi) if hi is not None else 'inf'}]"
                           for m, (lo, hi) in bands.items())
-    lines = ["## Acceptance bands", "", f"{described}: held in {int(held['in_bands'].sum())} of {held.height} runs.", ""]
+    lines = ["## Acceptance bands", "", f"{described}: held in {int(held['in_bands'].sum())} of {held.height} runs "
+             "(a refused, failed or safety run holds none).", ""]
     for name in parameters:
         column = held[name].to_list()
         if not _numeric(column):

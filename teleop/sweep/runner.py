@@ -98,7 +98,8 @@ def run_sweep(sweep_path: Path, out: Path, *, workers: int | None = None, schedu
                                                     title=f"Sweep {sweep.path.name} (base {sweep.base.name})",
                                                     bands=dict(sweep.spec.bands), images=images))
     statuses = frame["status"].to_list() if frame.height else []
-    return SweepSummary(sweep, out, len(points), len(points) - len(todo), len(runnable),
+    in_table = sum(1 for p in points if p.point_id in done)
+    return SweepSummary(sweep, out, len(points), in_table, len(runnable),
                         {s: statuses.count(s) for s in (OK, REFUSED, FAILED, SAFETY)}, images)
 
 
