@@ -15,6 +15,7 @@ world (``"world"``) or CAN buses.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -68,12 +69,28 @@ def unregister_backend(name: str) -> None:
     _runtime.pop(name, None)
 
 
+#: the entry points found, by the ``sys.path`` they were found on: a scan reads the metadata of
+#: every installed distribution (60 ms here), and loading one configuration asks for a dozen
+#: backends. As python-can reads its interfaces' entry points once per process; a changed
+#: ``sys.path`` (a distribution added by path) scans again.
+_scanned: tuple[tuple[str, ...], dict[str, BackendSpec]] | None = None
+
+
+def _entry_point_backends() -> dict[str, BackendSpec]:
+    global _scanned
+    path = tuple(sys.path)
+    if _scanned is None or _scanned[0] != path:
+        found: dict[str, BackendSpec] = {}
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            origin = ep.dist.name if ep.dist is not None else "unknown"
+            found[ep.name] = BackendSpec(ep.name, ep.value, origin)
+        _scanned = (path, found)
+    return _scanned[1]
+
+
 def available_backends() -> dict[str, BackendSpec]:
     """Every registered backend by name: entry points first, then run-time registrations."""
-    found: dict[str, BackendSpec] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        origin = ep.dist.name if ep.dist is not None else "unknown"
-        found[ep.name] = BackendSpec(ep.name, ep.value, origin)
+    found = dict(_entry_point_backends())
     found.update(_runtime)
     return dict(sorted(found.items()))
 
