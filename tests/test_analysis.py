@@ -6,7 +6,6 @@ import json
 import math
 import os
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -431,14 +430,17 @@ def test_plots_write_png(run, tmp_path):
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000
 
 
-def test_plots_are_fast_on_400k_rows(tmp_path):
+def test_plots_of_400k_rows_draw_at_most_max_points_per_line(tmp_path):
+    """What keeps plotting a long run cheap (its speed is not asserted: the machines are shared):
+    no line of either figure carries more than MAX_POINTS points, and both still save."""
     big = synthetic_run(dt=1e-4)  # 400k rows, the paper's 10 kHz x 40 s
     assert big["time_s"].size == 400_000
+    for figure in (plots.positions_figure(big, KF, "x"), plots.forces_figure(big, KF, "x")):
+        lines = [line for ax in figure.axes for line in ax.get_lines()]
+        assert lines and all(len(line.get_xdata()) <= plots.MAX_POINTS for line in lines)
+        assert max(len(line.get_xdata()) for line in lines) > plots.MAX_POINTS // 2  # decimated, not dropped
     for fn, name in ((plots.plot_positions, "p.png"), (plots.plot_forces, "f.png")):
-        t0 = time.perf_counter()
         fn(big, KF, "x", tmp_path / name)
-        elapsed = time.perf_counter() - t0
-        assert elapsed < 4.0, f"{name}: {elapsed:.2f} s"  # typically well under 1 s
         assert os.path.getsize(tmp_path / name) > 10_000
 
 

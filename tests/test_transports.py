@@ -193,7 +193,9 @@ def test_probe_opens_a_hardware_device_alone(tmp_path, capsys):
     raw = _raw(HARDWARE)
     with NetFTBox((1.5, -2.0, 10.0, 0.1, -0.2, 0.05), 1e6, 1e6, "127.0.0.1", 0) as box:
         sensor = raw["devices"]["slave_sensor"]
-        sensor.update(host="127.0.0.1", port=box.port, receive_timeout_s=0.05)
+        # a first read waits up to 1 s for the box's first record (its thread shares this process, and
+        # a loaded machine may not run it within the 50 ms a control loop would wait)
+        sensor.update(host="127.0.0.1", port=box.port, receive_timeout_s=1.0)
         del sensor["simulated"]
         config = tmp_path / "hw.yaml"
         config.write_text(yaml.safe_dump(raw))
