@@ -80,12 +80,12 @@ def test_file_metrics_in_any_blocks_equal_the_whole_tables(recorded, block_bytes
     table, path = recorded
     expected = analysis.compute_metrics(analysis.load_telemetry(path), KF, **GIVEN)
     assert expected["contact_episodes"] >= 2
-    original = analysis.BLOCK_BYTES
+    original = analysis.loading.BLOCK_BYTES
     try:
-        analysis.BLOCK_BYTES = block_bytes
+        analysis.loading.BLOCK_BYTES = block_bytes
         got = analysis.metrics_of_file(path, KF, **GIVEN)
     finally:
-        analysis.BLOCK_BYTES = original
+        analysis.loading.BLOCK_BYTES = original
     assert_same_metrics(expected, got)
 
 
@@ -168,7 +168,7 @@ def test_memory_does_not_grow_with_the_length_of_the_file(tmp_path, monkeypatch)
     """The same contact pattern repeated 1x and 6x: the peak of what numpy and Python allocate
     while the metrics are taken grows by far less than the file does (blocks of 256 kB, so that
     even the shorter file is many blocks long)."""
-    monkeypatch.setattr(analysis, "BLOCK_BYTES", 1 << 18)
+    monkeypatch.setattr(analysis.loading, "BLOCK_BYTES", 1 << 18)
     def recording(repeats: int) -> Path:
         one = synthetic_run(n_seconds=8.0)
         n = one["time_s"].size
