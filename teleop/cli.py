@@ -206,7 +206,37 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _backend_option(p)
     p.set_defaults(handler=cmd_study)
+
+    p = sub.add_parser("tune", help="PID gains for a control rate from the robots' models; --write a configuration "
+                                    "that extends CONFIG with them",
+                       description="Choose PID gains for a control rate from each robot's nominal transfer "
+                                   "function (discrete closed loop: pole radius, gain and phase margins; the "
+                                   "tightest tracking they allow), check the slave's contact loop, propose the "
+                                   "lightest contact model it needs, and print why (teleop/tune.py). Exit 2 for a "
+                                   "rate that no gains serve.")
+    p.add_argument("config", type=Path, help="the run configuration, a YAML file (see configs/)")
+    p.add_argument("--rate", type=_rate_hz, required=True, metavar="HZ", help="the control rate to tune for, in Hz")
+    p.add_argument("--write", type=Path, default=None, metavar="NEW.yaml",
+                   help="write a configuration that extends CONFIG with the rate and the gains (never over an "
+                        "existing file, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --write file")
+    _backend_option(p)
+    p.set_defaults(handler=cmd_tune)
     return parser
+
+
+def _rate_hz(text: str) -> float:
+    """--rate: a number of Hz within the control rates a loop can run, or argparse's error (exit 2)."""
+    from teleop.config.checks import CONTROL_RATE_RANGE_HZ
+
+    low, high = CONTROL_RATE_RANGE_HZ
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (a control rate in Hz)") from None
+    if not low <= value <= high:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"{text} Hz is outside {low:g}..{high:g} Hz (the control rates a loop can run)")
+    return value
 
 
 def cmd_devices(args: argparse.Namespace) -> int:
@@ -574,6 +604,50 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar.close()
     print(study.markdown_tables(result))
     print(f"results in {out}/ (study.json, study.md, fig10_baseline.png, fig11_compensated.png)")
+    return EXIT_OK
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Gains for ``--rate`` (teleop/tune.py); the tuned configuration is validated before it is
+    written, and an existing file is refused without --force."""
+    from teleop import tune
+    from teleop.config import ConfigError, apply_overrides, load_config
+    from teleop.results import ResultsError
+
+    target: Path | None = args.write
+    if target is not None:
+        if target.suffix.lower() not in (".yaml", ".yml"):
+            raise ResultsError(f"--write {target}: a configuration file must end in .yaml or .yml")
+        if target.exists() and target.resolve() == args.config.resolve():
+            raise ResultsError(f"--write {target}: is CONFIG itself; the tuned configuration extends it: give another file")
+        if target.exists() and not args.force:
+            raise ResultsError(f"--write {target}: already exists; teleop tune never overwrites a file: pass --force "
+                               "to replace it, or give another file")
+        if not target.parent.is_dir() or not os.access(target.parent, os.W_OK):
+            raise ResultsError(f"--write {target}: cannot write there: {target.parent} is not a writable directory")
+    simulate = args.backend == "sim"
+    loaded = _load(args.config, [], simulate=simulate)
+    try:
+        tuning = tune.tune(loaded, args.rate)
+    except tune.TuneError as exc:
+        print(f"{args.config}: {exc}", file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    print(tuning.report())
+    try:
+        load_config(apply_overrides(loaded.raw, tune.overrides(tuning.overlay())))
+    except ConfigError as exc:
+        print(f"{args.config}: the configuration tuned for {args.rate:g} Hz does not validate"
+              f"{' (run with --backend sim)' if simulate else ''}:\n{exc}", file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    if target is not None:
+        command = f"teleop tune {args.config} --rate {args.rate:g}{' --backend sim' if simulate else ''} --write {target}"
+        try:
+            with open(target, "w" if args.force else "x", encoding="utf-8") as fh:
+                fh.write(tune.tuned_yaml(tuning, args.config, target, command))
+        except OSError as exc:
+            raise ResultsError(f"--write {target}: cannot write there: {exc.strerror or exc}") from None
+        print(f"wrote {target}: extends {args.config} with controller.rate_hz {args.rate:g} and the gains above"
+              + (" (valid with --backend sim: every device simulated in-process)" if simulate else ""))
     return EXIT_OK
 
 
