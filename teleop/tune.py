@@ -317,7 +317,7 @@ class Tuning:
             if role.configured_contact is not None and role.proposed_model is not None:
                 model = role.configured_contact.model
                 lines.append(f"  contact model {_describe_model(model)}: no candidate gains damp the contact loop "
-                             f"(with the chosen gains: {role.configured_contact.describe()})")
+                             f"(with the tightest gains: {role.configured_contact.describe()})")
                 lines.append(f"  proposed contact model {_describe_model(role.proposed_model)}: the lightest that "
                              "some candidate gains damp (stiffness and damping ratio kept)")
             if role.contact is not None:
