@@ -156,6 +156,8 @@ def load_telemetry(path: str | os.PathLike[str], n_rows: int | None = None) -> d
     ones of a truncated recording, ``teleop report --out``).
     """
     path = os.fspath(path)
+    if path.endswith(".mcap"):  # an MCAP recording (telemetry.format: mcap)
+        return _mcap().load_mcap(path, n_rows)
     names = telemetry_header(path)
     try:
         import polars as pl
@@ -175,6 +177,8 @@ def telemetry_header(path: str | os.PathLike[str]) -> list[str]:
     """The column names of a telemetry CSV file (its first line); ``ValueError`` if it has none or
     names a column twice."""
     path = os.fspath(path)
+    if path.endswith(".mcap"):
+        return _mcap().mcap_header(path)
     with open(path, encoding="utf-8", newline="") as fh:
         header = fh.readline().strip().lstrip("\ufeff")
     if not header:
@@ -197,6 +201,9 @@ def telemetry_blocks(path: str | os.PathLike[str], columns: Sequence[str] | None
     """
     import polars as pl
 
+    if os.fspath(path).endswith(".mcap"):
+        yield from _mcap().mcap_blocks(path, columns, n_rows, first_row)
+        return
     names = telemetry_header(path)
     wanted = names if columns is None else [name for name in names if name in set(columns)]
     positions = [names.index(name) for name in wanted]  # a header-less read selects by position
@@ -229,6 +236,13 @@ def telemetry_blocks(path: str | os.PathLike[str], columns: Sequence[str] | None
                 yield {name: frame.get_column(name).to_numpy().astype(np.float64, copy=False) for name in wanted}
             if not chunk:
                 return
+
+
+def _mcap() -> Any:
+    """teleop.mcap_io, the reader of MCAP recordings (imported only for one)."""
+    from teleop import mcap_io
+
+    return mcap_io
 
 
 def _line_count(data: bytes) -> int:

@@ -73,6 +73,16 @@ def _non_negative_seed(text: str) -> int:
     return _whole_number(text, 0, 2**32 - 1, "the random generators' seeds")
 
 
+def _live_address(text: str) -> tuple[str, int, bool]:
+    """``--live [HOST:]PORT`` (teleop.live.parse_address); a bad one is argparse's exit 2 naming the option."""
+    from teleop.live import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _positive_int(text: str) -> int:
     return _whole_number(text, 1, 2**31 - 1, "at least 1")
 
@@ -176,6 +186,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="the random generators' seed, 0..4294967295 (default: the configuration's seed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="do not write positions.png and forces.png")
+    p.add_argument("--live", type=_live_address, default=None, metavar="[HOST:]PORT",
+                   help="serve the run live over the Foxglove WebSocket protocol (data only, no commands) on "
+                        "HOST (default 127.0.0.1; another host serves the data to the network) and PORT (0: a "
+                        "free one); the ws:// URL is printed on stderr")
     _backend_option(p)
     p.set_defaults(handler=cmd_run)
 
@@ -356,13 +370,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     # written first: it marks the directory as a run's (``--force`` replaces only such a directory)
     (out / results.RUN_MARKER).write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
     _warn_if_fallback_build()
+    telemetry_path = out / f"telemetry.{run.telemetry.format}"
+    try:
+        live = _start_live(args.live, service) if args.live is not None else None
+    except BaseException:
+        service.shutdown()
+        raise
     progress = None if args.no_progress else _progress_bar(run.name)
     failure: str | None = None
     from teleop.config import ConfigError
 
     try:
         service.start()
-        service.run(out / "telemetry.csv", progress)
+        service.run(telemetry_path, progress, live.publisher if live is not None else None)
     except ConfigError:  # a realtime option refused at the run's start: exit 2, nothing ran
         raise
     except Exception as exc:  # noqa: BLE001 - the run's record is still written below; nothing recorded is lost
@@ -376,6 +396,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"shutdown incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
+        live_record = _stop_live(live)
     result = service.result
     if result is None:  # start() failed: no cycle ran, nothing was recorded
         return EXIT_RUNTIME
@@ -383,9 +404,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     # what only the run itself knows, kept beside its telemetry for `teleop report`
     record = {"stopped_by": failure if failure is not None else result.stopped_by,
               "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s,
-              **result.wall_clock_metrics(run.controller.period_s)}
+              **result.wall_clock_metrics(run.controller.period_s), **live_record}
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
-    metrics = _report(out, out / "telemetry.csv", loaded, record, plots=not args.no_plots)
+    metrics = _report(out, telemetry_path, loaded, record, plots=not args.no_plots)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if failure is not None:
         return EXIT_RUNTIME
@@ -398,6 +419,39 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"  then: {fault}", file=sys.stderr)
         return EXIT_SAFETY_FAULT
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _start_live(address: tuple[str, int, bool], service: Any) -> Any:
+    """The live view's server (teleop.live), before the devices start, so that a viewer can connect
+    and subscribe before the first cycle; its URL on stderr."""
+    from teleop.live import LiveServer, live_every
+    from teleop.results import ResultsError
+
+    host, port, exposed = address
+    run = service.run_config
+    if exposed:
+        print(f"warning: --live {host}:{port} serves the run's data to the network (every host that reaches "
+              "this one can watch; it never takes commands)", file=sys.stderr)
+    try:
+        live = LiveServer(host, port, service.telemetry_columns(), run.controller.force_scale,
+                          live_every(run.controller.rate_hz, run.telemetry.decimation, run.telemetry.live_rate_hz))
+    except RuntimeError as exc:  # the SDK's error: the port is taken, the host is not this machine's
+        raise ResultsError(f"--live {host}:{port}: cannot serve there: {exc}") from None
+    print(f"live: {live.url} (Foxglove: Open connection; layout docs/foxglove/teleop_layout.json)",
+          file=sys.stderr, flush=True)
+    return live
+
+
+def _stop_live(live: Any) -> dict[str, int]:
+    """Stop the live view; what it sent and dropped, for run.json."""
+    if live is None:
+        return {}
+    try:
+        live.close()
+    except RuntimeError as exc:
+        print(f"live view: {exc}", file=sys.stderr)
+    publisher = live.publisher
+    return {"live_rows_published": publisher.published, "live_rows_dropped": publisher.dropped}
 
 
 def _out_option(args: argparse.Namespace) -> str:
@@ -467,12 +521,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     loaded = load_config(config_path)
     record = _read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {
         "wall_s": _read_json(run_dir / "metrics.json").get("wall_s") if (run_dir / "metrics.json").exists() else None}
-    telemetry = run_dir / "telemetry.csv"
+    telemetry = next((path for path in (run_dir / "telemetry.csv", run_dir / "telemetry.mcap") if path.is_file()),
+                     run_dir / "telemetry.csv")
     if not telemetry.is_file():
         raise results.ResultsError(f"{telemetry}: missing; there is nothing to report on (telemetry.enabled was "
                                    "false, or the run did not start)")
     expected = record.get("telemetry_rows")
-    problem, whole_rows = results.check_telemetry(telemetry, expected if isinstance(expected, int) else None)
+    problem, whole_rows = results.check_telemetry(telemetry, expected if isinstance(expected, int) else None) if (
+        telemetry.suffix == ".csv") else _check_recording(telemetry, expected)
     target = run_dir
     if args.out is not None and not results.same_path(args.out, run_dir):
         results.prepare_output_dir(args.out, option="--out", force=args.force, marker="metrics.json", what="report")
@@ -491,6 +547,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     if record.get("stopped_by") is not None:
         print(f"the run was stopped early by {record['stopped_by']}", file=sys.stderr)
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _check_recording(path: Path, expected: Any) -> tuple[str | None, int]:
+    """results.check_telemetry for an MCAP recording: fewer rows than the run wrote is a problem."""
+    from teleop import mcap_io
+
+    rows = len(mcap_io.load_mcap(path)["time_s"])
+    if isinstance(expected, int) and rows < expected:
+        return f"holds {rows} rows of the {expected} the run wrote", rows
+    return None, rows
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -514,7 +580,7 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
     from teleop.service import WALL_CLOCK_METRICS
 
     if not telemetry.exists():
-        print(f"{telemetry.parent}: no telemetry.csv to report on", file=sys.stderr)
+        print(f"{telemetry.parent}: no {telemetry.name} to report on", file=sys.stderr)
         return None
     controller = loaded.run.controller
     heart = getattr(loaded.world, "heart", None)

@@ -39,7 +39,8 @@ from teleop import realtime
 from teleop.controller import Controller
 from teleop.loop import ControlLoop
 from teleop.safety import SafetyFault, Supervisor, reference_limits
-from teleop.telemetry import TelemetryWriter
+from teleop.live import LivePublisher
+from teleop.telemetry import McapTelemetryWriter, TelemetryWriter
 
 
 #: the wall-clock figures of metrics.json (``RunResult.wall_clock_metrics``)
@@ -268,17 +269,22 @@ class Service:
         return ["cycle", *self.controller.columns, *truth, *safety]
 
     # -- the loop -------------------------------------------------------------------------------
-    def run(self, telemetry_path: Path | None = None, progress: Callable[[int, int], None] | None = None) -> RunResult:
+    def run(self, telemetry_path: Path | None = None, progress: Callable[[int, int], None] | None = None,
+            live: LivePublisher | None = None) -> RunResult:
+        """Run the loop; ``telemetry_path``: the file of ``telemetry.format``; ``live``: the live
+        view's publisher (``teleop.live``), handed every recorded row as the telemetry writer is."""
         run = self.run_config
         period = run.controller.period_s
         cycles = int(round(run.duration_s * run.controller.rate_hz))
-        writer = TelemetryWriter(telemetry_path, self.telemetry_columns(), run.telemetry.block_rows) if (
-            telemetry_path is not None and run.telemetry.enabled) else None
+        faults = self.supervisor.faults if self.supervisor is not None else []
+        writer = self._telemetry_writer(telemetry_path, faults)
+        if live is not None:
+            live.faults = faults
         world = self.world
         loop = self._loop = ControlLoop(
             self.master, self.slave, self.master_sensor, self.slave_sensor, self.heart_tracker, self.controller,
             self.supervisor, world, self._cycle_start(), self.firmware,
-            writer.append if writer is not None else None, getattr(world, "truth_values", None),
+            _recorder(writer, live), getattr(world, "truth_values", None),
             run.telemetry.decimation, checkpoint=_let_python_run)
         loop.stop_reason = self._stop_reason
         loop.profile = self.profile
@@ -333,6 +339,15 @@ class Service:
             if progress is not None:
                 progress(result.cycles, cycles)
         return result
+
+    def _telemetry_writer(self, path: Path | None, faults: list[SafetyFault]) -> TelemetryWriter | None:
+        telemetry = self.run_config.telemetry
+        if path is None or not telemetry.enabled:
+            return None
+        if telemetry.format == "mcap":
+            return McapTelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows,
+                                       self.run_config.controller.force_scale, faults)
+        return TelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows)
 
     def _ports_round_trips(self) -> list[Histogram]:
         """The frame round trips of every CAN port the devices use (a shared one once)."""
@@ -391,6 +406,18 @@ _WALL_SWITCH_INTERVAL_S = 100e-6
 def _let_python_run() -> None:
     """The compiled loop's checkpoint (teleop.loop.ControlLoop): being interpreted, a call to it is
     where CPython runs a pending SIGINT or SIGTERM handler and lets other threads have the GIL."""
+
+
+def _recorder(writer: TelemetryWriter | None, live: LivePublisher | None) -> Callable[[list[float]], None] | None:
+    """What the loop hands each recorded row to: the telemetry writer, the live view, or both."""
+    if live is None or writer is None:
+        return writer.append if writer is not None else live.offer if live is not None else None
+    append, offer = writer.append, live.offer
+
+    def record_and_publish(row: list[float]) -> None:
+        append(row)
+        offer(row)
+    return record_and_publish
 
 
 def _attempt(action: Callable[[], object]) -> list[BaseException]:

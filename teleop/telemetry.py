@@ -1,4 +1,5 @@
-"""Telemetry: every signal of the cycle, to a CSV file that common robotics tools open.
+"""Telemetry: every signal of the cycle, to a CSV file that common robotics tools open (or an MCAP
+recording, ``McapTelemetryWriter``, below).
 
 Format (``telemetry.csv``): one header line of column names (units in the names, SI), then one
 row per recorded cycle, comma-separated, floats at full precision, ``NaN`` for missing values.
@@ -19,12 +20,17 @@ crash loses at most the block being filled and the one being appended.
 from __future__ import annotations
 
 import io
+import json
 import os
 import queue
 import shutil
 import struct
+import subprocess
+import sys
 import threading
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -43,11 +49,9 @@ class TelemetryWriter:
         self._buffer = bytearray(self._block_bytes)  # the block being filled, row after row
         self._filled = 0  # bytes of it filled
         self._queue: queue.Queue[tuple[int, bytearray] | None] = queue.Queue(maxsize=64)
-        self._part_path = self.path.with_name(self.path.name + ".part")
-        self._file = open(self.path, "wb")
-        self._file.write((",".join(self.columns) + "\n").encode())
-        self._file.flush()
         self._error: BaseException | None = None
+        self._closed = False
+        self._open()
         self._thread = threading.Thread(target=self._write_blocks, name="telemetry-writer", daemon=True)
         self._thread.start()
 
@@ -77,13 +81,13 @@ class TelemetryWriter:
 
     def close(self) -> None:
         """Write everything still buffered and close the file. Safe to call twice."""
-        if self._file.closed:
+        if self._closed:
             return
+        self._closed = True
         self.flush()
         self._queue.put(None)
         self._thread.join()
-        self._file.close()
-        self._part_path.unlink(missing_ok=True)
+        self._finish()
         if self._error is not None:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
 
@@ -94,14 +98,29 @@ class TelemetryWriter:
                 return
             rows, data = item
             try:
-                block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
-                frame = pl.DataFrame(block, schema=self.columns, orient="row")
-                frame.write_csv(self._part_path, include_header=False, float_precision=None, null_value="NaN")
-                _append_file(self._part_path, self._file)
+                self._write_block(rows, data)
                 self.rows_written += rows
             except BaseException as exc:  # surfaced to the loop at its next flush
                 self._error = exc
                 return
+
+    # -- the format: the CSV file here, telemetry.mcap in McapTelemetryWriter ------------------
+    def _open(self) -> None:
+        self._part_path = self.path.with_name(self.path.name + ".part")
+        self._file = open(self.path, "wb")
+        self._file.write((",".join(self.columns) + "\n").encode())
+        self._file.flush()
+
+    def _write_block(self, rows: int, data: bytearray) -> None:
+        """The writer thread's work on one block (``rows`` rows of doubles)."""
+        block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
+        frame = pl.DataFrame(block, schema=self.columns, orient="row")
+        frame.write_csv(self._part_path, include_header=False, float_precision=None, null_value="NaN")
+        _append_file(self._part_path, self._file)
+
+    def _finish(self) -> None:
+        self._file.close()
+        self._part_path.unlink(missing_ok=True)
 
     def __enter__(self) -> TelemetryWriter:
         return self
@@ -128,3 +147,53 @@ def _append_file(source: Path, target: io.BufferedWriter) -> None:
             src.seek(copied)
             shutil.copyfileobj(src, target, 1 << 20)
             target.flush()
+
+
+class McapTelemetryWriter(TelemetryWriter):
+    """``telemetry.mcap`` (``telemetry.format: mcap``): the same blocks, handed by the writer thread
+    to a recorder process (``teleop.mcap_io``) through a pipe, as raw doubles; the pipe's writes
+    release the GIL, and the JSON encoding and the SDK's per-message calls run in that process,
+    not in the loop's (``teleop.mcap_io`` says why). ``faults``: the supervisor's fault list, each
+    new entry sent after the block it came with, and at close."""
+
+    def __init__(self, path: Path, columns: list[str], block_rows: int = 4096, force_scale: float = 1.0,
+                 faults: Sequence[Any] = ()) -> None:
+        self.force_scale = force_scale
+        self.faults = faults
+        self._faults_sent = 0
+        super().__init__(path, columns, block_rows)
+
+    def _open(self) -> None:
+        from teleop import mcap_io
+
+        self._process = subprocess.Popen([sys.executable, "-m", "teleop.mcap_io", "record", str(self.path)],
+                                         stdin=subprocess.PIPE)
+        assert self._process.stdin is not None
+        self._pipe = self._process.stdin
+        self._send = mcap_io.send
+        self._send(self._pipe, b"H", json.dumps({"columns": self.columns, "force_scale": self.force_scale}).encode())
+
+    def _write_block(self, rows: int, data: bytearray) -> None:
+        self._send(self._pipe, b"R", data)
+        self._send_faults()
+        self._pipe.flush()
+
+    def _send_faults(self) -> None:
+        from teleop.live import fault_log, time_ns
+
+        while self._faults_sent < len(self.faults):
+            fault = self.faults[self._faults_sent]
+            self._send(self._pipe, b"F", json.dumps({"time_ns": time_ns(fault.time_s),
+                                                     "log": fault_log(fault).decode()}).encode())
+            self._faults_sent += 1
+
+    def _finish(self) -> None:
+        try:
+            if self._error is None:
+                self._send_faults()
+            self._pipe.close()
+        except OSError as exc:  # the recorder died: its exit status says more
+            self._error = self._error or exc
+        code = self._process.wait()
+        if code != 0 and self._error is None:
+            self._error = RuntimeError(f"the MCAP recorder of {self.path} exited with status {code}")

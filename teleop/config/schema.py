@@ -184,6 +184,12 @@ class TelemetryConfig(Strict):
     enabled: bool = True
     decimation: int = Field(1, ge=1, description="record every Nth control cycle")
     block_rows: int = Field(4096, ge=16, description="rows per written block: a crash loses at most one block")
+    format: Literal["csv", "mcap"] = Field(
+        "csv", description="telemetry.csv (one row per recorded cycle) or telemetry.mcap (the live view's channels, "
+                           "JSON messages, zstd chunks: Foxglove, PlotJuggler and the ROS 2 tools open it)")
+    live_rate_hz: float = Field(200.0, gt=0.0, le=10000.0,
+                                description="messages per second per channel of `teleop run --live` (every Nth "
+                                            "cycle: decimated, not averaged)")
 
 
 class RealtimeConfig(Strict):
