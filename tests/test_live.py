@@ -1,0 +1,311 @@
+"""The live view (teleop.live, ``teleop run --live``): channels and schemas from the telemetry
+columns, the option's checks, the bounded queue that drops the oldest row, and a real Foxglove
+WebSocket client, written here from the protocol's published layout (subprotocol
+``foxglove.sdk.v1``; JSON ops ``serverInfo``, ``advertise``, ``subscribe``; binary message frames:
+opcode 1, uint32 subscription id, uint64 timestamp in ns, payload), against a running ``teleop run``.
+Servers listen on 127.0.0.1 only; every wait is bounded; runs are stopped by their pid."""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import math
+import os
+import queue
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from websockets.sync.client import connect
+
+from teleop import cli, live
+from teleop.analysis import load_telemetry
+from teleop.config import load_config
+from teleop.service import Service
+
+ROOT = Path(__file__).resolve().parents[1]
+SUBPROTOCOL = "foxglove.sdk.v1"
+#: a 1 kHz simulated experiment on the wall clock: slow enough for a client to connect while it runs
+LIVE_RUN = ["configs/exp_mva.yaml", "--set", "clock=wall", "--no-progress", "--no-plots"]
+
+
+def _columns(config: str, *overrides: str) -> list[str]:
+    service = Service(load_config(ROOT / config, list(overrides)))
+    service.build()
+    try:
+        return service.telemetry_columns()
+    finally:
+        service.shutdown()
+
+
+# -- channels ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("config", ["configs/exp_mva.yaml"])
+def test_every_column_is_in_exactly_one_channel(config: str) -> None:
+    columns = _columns(config)
+    groups = live.channel_groups(columns)
+    carried = [name for g in groups for name in g.columns]
+    assert sorted(carried) == sorted(c for c in columns if c not in live.KEY_COLUMNS)
+    topics = [g.topic for g in groups]
+    assert topics == ["/teleop/master", "/teleop/slave", "/teleop/forces", "/teleop/contact", "/teleop/safety",
+                      "/sim/truth"]
+    by_topic = {g.topic: g for g in groups}
+    assert all(c.startswith("master_") for c in by_topic["/teleop/master"].columns)
+    assert "master_position_x_m" in by_topic["/teleop/master"].columns
+    assert set(by_topic["/teleop/contact"].columns) == {"contact", "impedance_blend", "heart_position_m"}
+    assert by_topic["/teleop/forces"].scaled == (("scaled_hand_force_x_n", "hand_force_x_n"),)
+    for g in groups:
+        schema = g.json_schema()
+        assert schema["type"] == "object" and schema["title"] == g.schema_name
+        assert set(g.fields()) <= set(schema["properties"])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.text(alphabet="abcdefghmnorstuvwxyz_", min_size=1, max_size=24), unique=True, max_size=30))
+def test_channels_of_arbitrary_columns_lose_none(extra: list[str]) -> None:
+    columns = ["cycle", "time_s", *[c for c in extra if c not in live.KEY_COLUMNS]]
+    groups = live.channel_groups(columns)
+    carried = [name for g in groups for name in g.columns]
+    assert sorted(carried) == sorted(columns[2:])  # each once, none lost, none invented
+    assert len({g.topic for g in groups}) == len(groups)
+
+
+def test_channels_need_the_row_keys() -> None:
+    with pytest.raises(ValueError, match="time_s"):
+        live.channel_groups(["cycle", "contact"])
+
+
+def test_encoded_messages_are_the_row() -> None:
+    columns = ["cycle", "time_s", "contact", "hand_force_x_n", "safety_state", "truth_heart_position_m"]
+    encoder = live.RowEncoder(columns, force_scale=0.63)
+    row = [7.0, 0.0007, 1.0, 2.5, 1.0, math.nan]
+    messages = {g.topic: json.loads(p) for g, p in zip(encoder.groups, encoder.encode(row))}
+    assert messages["/teleop/forces"] == {"cycle": 7.0, "time_s": 0.0007, "hand_force_x_n": 2.5,
+                                          "scaled_hand_force_x_n": 0.63 * 2.5}
+    assert messages["/teleop/safety"]["safety_state_name"] == "hold"
+    assert messages["/sim/truth"]["truth_heart_position_m"] is None  # JSON has no NaN
+    assert encoder.time_ns(row) == 700_000
+
+
+# -- the option --------------------------------------------------------------------------------
+
+def test_live_address_defaults_to_loopback() -> None:
+    assert live.parse_address("8765") == ("127.0.0.1", 8765, False)
+    assert live.parse_address("localhost:0") == ("localhost", 0, False)
+    assert live.parse_address("[::1]:9000") == ("::1", 9000, False)
+    assert live.parse_address("0.0.0.0:8765") == ("0.0.0.0", 8765, True)  # explicit, and flagged
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=30))
+def test_live_address_of_arbitrary_text_is_parsed_or_refused(text: str) -> None:
+    try:
+        host, port, exposed = live.parse_address(text)
+    except ValueError as exc:
+        assert repr(text.strip()) in str(exc)
+        return
+    assert 0 <= port <= 65535 and host and not any(c.isspace() for c in host)
+    if not exposed:  # served to this machine only
+        assert host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
+@pytest.mark.parametrize("value", ["70000", "-1", "abc", ":80", "host:", "a b:80", "1:2:3"])
+def test_bad_live_option_is_exit_2_naming_it(value: str, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code = cli.main(["run", str(ROOT / "configs/sim_mva.yaml"), "--out", str(tmp_path / "r"), f"--live={value}"])
+    assert code == 2
+    assert "--live" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # refused before anything ran
+
+
+def test_non_loopback_host_warns_and_a_refused_address_is_exit_2(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    asked: list[str] = []
+
+    class Refusing:  # stands in for the server: this test binds nothing beyond 127.0.0.1
+        def __init__(self, host: str, *args: Any) -> None:
+            asked.append(host)
+            raise RuntimeError("address not available")
+
+    monkeypatch.setattr(live, "LiveServer", Refusing)
+    code = cli.main(["run", str(ROOT / "configs/sim_mva.yaml"), "--out", str(tmp_path / "r"), "--no-progress",
+                     "--set", "duration_s=0.01", "--live", "0.0.0.0:0"])
+    err = capsys.readouterr().err
+    assert code == 2 and asked == ["0.0.0.0"]
+    assert "serves the run's data to the network" in err
+    assert "--live 0.0.0.0:0: cannot serve there" in err
+
+
+# -- the queue -----------------------------------------------------------------------------------
+
+def test_publisher_keeps_every_nth_and_drops_the_oldest(tmp_path: Path) -> None:
+    import foxglove
+    from mcap.reader import make_reader
+
+    columns = ["cycle", "time_s", "contact"]
+    context = foxglove.Context()
+    recording = tmp_path / "seen.mcap"
+    writer = foxglove.open_mcap(recording, context=context)  # a sink that sees what the server would
+    # a publisher that does not drain until closed: the loop's offers must never wait for it
+    publisher = live.LivePublisher(live.RowEncoder(columns, 1.0), context, every=3, queue_rows=16, poll_s=600.0)
+    start = time.perf_counter()
+    for k in range(3000):
+        publisher.offer([float(k), k * 1e-3, 0.0])
+    offered_s = time.perf_counter() - start
+    assert publisher.queued == 1000 and publisher.dropped == 1000 - 16
+    publisher.close()
+    writer.close()
+    assert publisher.published == 16 and publisher.dropped == 984
+    with open(recording, "rb") as fh:
+        cycles = [json.loads(m.data)["cycle"] for _, c, m in make_reader(fh).iter_messages() if c.topic == "/teleop/contact"]
+    assert cycles == [float(k) for k in range(3000 - 48, 3000, 3)]  # the newest 16 of every third row
+    assert offered_s < 5.0  # loose: 3000 offers that never block
+
+
+# -- a real client against a running `teleop run --live` ------------------------------------------
+
+class _Run:
+    """A ``teleop run ... --live 127.0.0.1:0`` subprocess; ``url`` once it printed it."""
+
+    def __init__(self, out: Path, *overrides: str) -> None:
+        args = [sys.executable, "-m", "teleop.cli", "run", *LIVE_RUN, "--out", str(out), "--live", "127.0.0.1:0"]
+        for override in overrides:
+            args += ["--set", override]
+        self.process = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.stderr: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stderr is not None
+        for line in self.process.stderr:
+            self.stderr.append(line)
+            self.lines.put(line)
+
+    def url(self, timeout_s: float = 90.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=max(0.01, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            if line.startswith("live: ws://"):
+                return line.split()[1]
+        raise AssertionError(f"no live URL on stderr: {''.join(self.stderr)}")
+
+    def wait(self, timeout_s: float = 120.0) -> int:
+        return self.process.wait(timeout=timeout_s)
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            os.kill(self.process.pid, signal.SIGTERM)
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.kill(self.process.pid, signal.SIGKILL)
+                self.process.wait(timeout=30)
+
+
+@pytest.fixture
+def live_run(tmp_path: Path) -> Iterator[Any]:
+    runs: list[_Run] = []
+
+    def start(*overrides: str) -> tuple[_Run, Path]:
+        out = tmp_path / f"run{len(runs)}"
+        runs.append(_Run(out, *overrides))
+        return runs[-1], out
+    try:
+        yield start
+    finally:
+        for run in runs:
+            run.stop()
+
+
+def _advertised(ws: Any, timeout_s: float) -> dict[int, dict[str, Any]]:
+    """serverInfo, then the channels of every advertise until the fault log's channel is among them."""
+    info = json.loads(ws.recv(timeout=timeout_s))
+    assert info["op"] == "serverInfo"
+    assert not set(info.get("capabilities", [])) & {"clientPublish", "services", "parameters"}  # data only
+    channels: dict[int, dict[str, Any]] = {}
+    deadline = time.monotonic() + timeout_s
+    while live.FAULT_TOPIC not in {c["topic"] for c in channels.values()}:
+        message = ws.recv(timeout=max(0.01, deadline - time.monotonic()))
+        if isinstance(message, str) and json.loads(message)["op"] == "advertise":
+            channels.update({c["id"]: c for c in json.loads(message)["channels"]})
+    return channels
+
+
+def _subscribe(ws: Any, channels: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    subscriptions = {100 + i: channel for i, channel in enumerate(channels.values())}
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+        {"id": sub, "channelId": channel["id"]} for sub, channel in subscriptions.items()]}))
+    return subscriptions
+
+
+def test_client_sees_every_channel_and_the_rows_of_the_run(live_run: Any) -> None:
+    run, out = live_run("duration_s=3")
+    received: list[tuple[int, int, dict[str, Any]]] = []
+    with connect(run.url(), subprotocols=[SUBPROTOCOL], open_timeout=30, max_size=None) as ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        channels = _advertised(ws, 30.0)
+        subscriptions = _subscribe(ws, channels)
+        deadline = time.monotonic() + 60.0
+        while len(received) < 300 and time.monotonic() < deadline:
+            frame = ws.recv(timeout=30.0)
+            if isinstance(frame, bytes):
+                opcode, sub, stamp_ns = struct.unpack_from("<BIQ", frame)
+                assert opcode == 1
+                received.append((sub, stamp_ns, json.loads(frame[13:])))
+    assert run.wait() == 0, "".join(run.stderr)
+    columns = load_telemetry(out / "telemetry.csv")
+    names = list(columns)
+    expected = {g.topic: g for g in live.channel_groups(names)}
+    assert {c["topic"] for c in channels.values()} == {*expected, live.FAULT_TOPIC}
+    for channel in channels.values():
+        assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
+        schema = json.loads(channel["schema"])
+        if channel["topic"] == live.FAULT_TOPIC:
+            assert channel["schemaName"] == "foxglove.Log"
+        else:
+            assert set(schema["properties"]) >= set(expected[channel["topic"]].fields())
+    by_cycle = {int(c): i for i, c in enumerate(columns["cycle"])}
+    k_f = load_config(out / "config.resolved.yaml").run.controller.force_scale
+    topics_seen = set()
+    for sub, stamp_ns, message in received:
+        topic = subscriptions[sub]["topic"]
+        topics_seen.add(topic)
+        i = by_cycle[int(message["cycle"])]
+        assert stamp_ns == live.time_ns(columns["time_s"][i])
+        for field in (*live.KEY_COLUMNS, *expected[topic].columns):
+            value = message[field]
+            assert (value is None and not math.isfinite(columns[field][i])) or value == columns[field][i], field
+        for field, column in expected[topic].scaled:
+            assert message[field] == k_f * columns[column][i]
+    assert topics_seen == set(expected)
+    record = json.loads((out / "run.json").read_text())
+    assert record["live_rows_published"] > 0 and record["live_rows_dropped"] == 0
+
+
+def test_a_client_that_stops_reading_does_not_stop_the_run(live_run: Any) -> None:
+    # every cycle live (1 kHz) to a client that reads nothing after subscribing: the server's queue
+    # for it overflows and drops, the run's own queue never waits, and the run ends on time
+    run, out = live_run("duration_s=2", "telemetry.live_rate_hz=1000")
+    with connect(run.url(), subprotocols=[SUBPROTOCOL], open_timeout=30, max_size=None, max_queue=4,
+                 close_timeout=1) as ws:
+        _subscribe(ws, _advertised(ws, 30.0))
+        code = run.wait(120.0)  # while this client reads nothing
+        assert code == 0, "".join(run.stderr)
+    record = json.loads((out / "run.json").read_text())
+    assert record["telemetry_rows"] == 2000 and record["stopped_by"] is None
+    assert record["live_rows_published"] + record["live_rows_dropped"] == 2000  # every row offered, none waited
+    assert record["wall_s"] < 2.0 * 10  # loose: a blocked loop would never have ended
+    assert np.isfinite(record["missed_deadlines"])
