@@ -68,6 +68,14 @@ def test_every_column_is_in_exactly_one_channel(config: str) -> None:
         schema = g.json_schema()
         assert schema["type"] == "object" and schema["title"] == g.schema_name
         assert set(g.fields()) <= set(schema["properties"])
+    # the shipped Foxglove layout plots only what these channels carry
+    layout = json.loads((ROOT / "docs/foxglove/teleop_layout.json").read_text())
+    paths = [p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])]
+    assert len(paths) >= 8
+    for path in paths:
+        topic, field = path.split(".", 1)
+        assert field in by_topic[topic].json_schema()["properties"], path
+    assert layout["configById"]["RosOut!faults"]["topicToRender"] == live.FAULT_TOPIC
 
 
 @settings(max_examples=100, deadline=None)
