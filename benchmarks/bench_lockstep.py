@@ -1,20 +1,33 @@
 """Lockstep speed of the paper's simulation, and what one control cycle costs.
 
-    python benchmarks/bench_lockstep.py [CONFIG] [--duration S]
+    python benchmarks/bench_lockstep.py [CONFIG] [--duration S] [--live] [--mcap] [--repeat N] [--no-parts]
 
 Runs CONFIG (default configs/sim_mva.yaml: 10 kHz, telemetry on at every cycle) and prints the
 simulated seconds per wall-clock second, then times each part of the cycle in isolation
 (best of 3 x 20000 calls). Rates and ratios only: the machines are shared, so read the numbers
 as of the machine they were taken on.
+
+``--live``: also with the live view (``teleop.live``) served on 127.0.0.1 to one subscribed
+client, a process of its own (this script with ``--client URL``) that reads every message;
+``--mcap``: also with ``telemetry.format: mcap`` (the rate, and how long the recorder took to
+finish after the loop). Each variant is printed beside the CSV rate; ``--repeat`` runs the
+variants that many times in turn.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import platform
+import struct
+import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from teleop.config import load_config
 from teleop.native import compiled_modules
@@ -31,11 +44,86 @@ def _best_us(fn, calls: int = 20000, repeats: int = 3) -> float:
     return best * 1e6
 
 
+def client(url: str) -> None:
+    """``--client URL``: a Foxglove WebSocket client (subprotocol foxglove.sdk.v1) that subscribes
+    to every channel, prints "subscribed", reads every message until the server closes, then
+    prints how many it read."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    messages = 0
+    with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30, max_size=None) as ws:
+        channels: dict[int, str] = {}
+        deadline = time.monotonic() + 30
+        while "/teleop/faults" not in channels.values() and time.monotonic() < deadline:
+            frame = json.loads(ws.recv(timeout=30))
+            if frame["op"] == "advertise":
+                channels.update({c["id"]: c["topic"] for c in frame["channels"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channel} for i, channel in enumerate(channels)]}))
+        print("subscribed", flush=True)
+        try:
+            while True:
+                frame = ws.recv(timeout=600)
+                if isinstance(frame, bytes) and struct.unpack_from("<B", frame)[0] == 1:
+                    messages += 1
+        except (ConnectionClosed, TimeoutError):
+            pass
+    print(f"{messages} messages", flush=True)
+
+
+@contextlib.contextmanager
+def subscribed_live(service: Service) -> Iterator[Any]:
+    """The live view of ``service``'s run on 127.0.0.1, with one client subscribed (a process of
+    its own: it shares no GIL with the loop); the client's count printed when the view closes."""
+    from teleop.live import LiveServer, live_every
+
+    run = service.run_config
+    server = LiveServer("127.0.0.1", 0, service.telemetry_columns(), run.controller.force_scale,
+                        live_every(run.controller.rate_hz, run.telemetry.decimation, run.telemetry.live_rate_hz))
+    reader = subprocess.Popen([sys.executable, __file__, "--client", server.url], stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout is not None
+        if reader.stdout.readline().strip() != "subscribed":
+            raise RuntimeError("the benchmark's live client did not subscribe")
+        yield server.publisher
+    finally:
+        server.close()
+        out, _ = reader.communicate(timeout=60)
+        published, dropped = server.publisher.published, server.publisher.dropped
+        print(f"    live: {published} rows published ({dropped} dropped), the client read {out.strip()}")
+
+
+def timed_run(loaded: Any, tmp: str, variant: str) -> tuple[Any, float]:
+    """One run of a variant ("csv", "off", "live", "mcap"); its result and the seconds from the loop's
+    end until the telemetry was finished (the recorder's drain, for MCAP)."""
+    service = Service(loaded)
+    path = None if variant == "off" else Path(tmp) / f"telemetry.{'mcap' if variant == 'mcap' else 'csv'}"
+    path is not None and path.unlink(missing_ok=True)
+    with service:
+        start = time.perf_counter()
+        if variant == "live":
+            with subscribed_live(service) as publisher:
+                start = time.perf_counter()
+                result = service.run(path, None, publisher)
+        else:
+            result = service.run(path)
+        finish_s = time.perf_counter() - start - result.wall_s
+    return result, finish_s
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("config", nargs="?", default="configs/sim_mva.yaml")
     parser.add_argument("--duration", type=float, default=None, help="override duration_s")
+    parser.add_argument("--live", action="store_true", help="also with the live view and one subscribed client")
+    parser.add_argument("--mcap", action="store_true", help="also with telemetry.format: mcap")
+    parser.add_argument("--repeat", type=int, default=1, help="run the variants this many times in turn")
+    parser.add_argument("--no-parts", action="store_true", help="skip timing the parts of the cycle")
+    parser.add_argument("--client", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.client is not None:
+        return client(args.client)
     overrides = [f"duration_s={args.duration}"] if args.duration else []
     loaded = load_config(args.config, overrides)
     run = loaded.run
@@ -44,15 +132,21 @@ def main() -> None:
     compiled, interpreted = compiled_modules()
     print(f"per-cycle modules compiled (mypyc): {len(compiled)} of {len(compiled) + len(interpreted)}"
           + (f"; interpreted: {', '.join(interpreted)}" if interpreted else ""))
+    variants = ["csv", "off", *(["live"] if args.live else []), *(["mcap"] if args.mcap else [])]
+    labels = {"csv": "telemetry on ", "off": "telemetry off", "live": "csv + live   ", "mcap": "mcap         "}
     with tempfile.TemporaryDirectory() as tmp:
-        for telemetry in (True, False):
-            service = Service(loaded)
-            with service:
-                result = service.run(Path(tmp) / "telemetry.csv" if telemetry else None)
-            label = "telemetry on " if telemetry else "telemetry off"
-            print(f"{label}: {run.duration_s:g} s at {run.controller.rate_hz:g} Hz in {result.wall_s:.2f} s wall: "
-                  f"{result.sim_time_s / result.wall_s:.2f} simulated s per wall s, "
-                  f"{1e6 * result.wall_s / result.cycles:.2f} us per cycle")
+        for _ in range(args.repeat):
+            rates = {}
+            for variant in variants:
+                result, finish_s = timed_run(loaded, tmp, variant)
+                rates[variant] = rate = result.sim_time_s / result.wall_s
+                versus = f"; {rate / rates['csv']:.3f} of the CSV rate" if variant in ("live", "mcap") else ""
+                drained = f"; the recording finished {finish_s:.2f} s after the loop" if variant == "mcap" else ""
+                print(f"{labels[variant]}: {run.duration_s:g} s at {run.controller.rate_hz:g} Hz in {result.wall_s:.2f} s wall: "
+                      f"{rate:.2f} simulated s per wall s, "
+                      f"{1e6 * result.wall_s / result.cycles:.2f} us per cycle{versus}{drained}", flush=True)
+    if args.no_parts:
+        return
 
     # What the cycle costs, part by part (the robots are moving, as in a run).
     service = Service(load_config(args.config, ["duration_s=1"]))

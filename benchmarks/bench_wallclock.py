@@ -1,7 +1,7 @@
 """Wall-clock mode: how well the loop keeps its deadlines, and where the time of its slow cycles went.
 
     python benchmarks/bench_wallclock.py [CONFIG] [--duration S] [--no-telemetry] [--slowest N]
-                                         [--set PATH=VALUE ...]
+                                         [--live] [--set PATH=VALUE ...]
 
 Runs CONFIG with ``clock: wall`` (cycles paced on time.perf_counter deadlines at the configured
 rate), with its telemetry written to a temporary directory (as ``teleop run`` does) unless
@@ -19,12 +19,17 @@ rate), with its telemetry written to a temporary directory (as ``teleop run`` do
   start after a slow cycle is the loop's own; one after a short cycle and a long ``wait`` is the
   sleep's (or the machine's, if the bare loop stalls as long).
 
+``--live``: with the live view served on 127.0.0.1 to one subscribed client that reads every
+message (a process of its own, ``bench_lockstep.py --client``): run it with and without to compare
+the missed deadlines. ``--set telemetry.format=mcap``: the telemetry as an MCAP recording.
+
 The realtime options of the config apply (``--set realtime.scheduler=fifo --set realtime.priority=80``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import os
 import platform
@@ -35,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_lockstep import subscribed_live  # this folder: the benchmark's live client
 from teleop import loop as loop_module
 from teleop.cli import _progress_bar
 from teleop.config import load_config
@@ -91,6 +97,7 @@ def main() -> None:
     parser.add_argument("--no-telemetry", action="store_true")
     parser.add_argument("--slowest", type=int, default=20)
     parser.add_argument("--progress", action="store_true", help="with teleop run's progress bar (on stderr)")
+    parser.add_argument("--live", action="store_true", help="with the live view and one subscribed client")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
     loaded = load_config(args.config, [*args.overrides, "clock=wall", f"duration_s={args.duration}"])
@@ -103,10 +110,12 @@ def main() -> None:
     gc.callbacks.append(lambda phase, info: collections.append(time.perf_counter()) if phase == "start" else None)
     service = Service(loaded)
     service.profile = [0.0] * (MARKS * cycles)
-    with tempfile.TemporaryDirectory() as tmp, service:
+    with tempfile.TemporaryDirectory() as tmp, service, (
+            subscribed_live(service) if args.live else contextlib.nullcontext()) as publisher:
         switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw
         progress = _progress_bar(loaded.run.name) if args.progress else None
-        result = service.run(None if args.no_telemetry else Path(tmp) / "telemetry.csv", progress)
+        telemetry = Path(tmp) / f"telemetry.{loaded.run.telemetry.format}"
+        result = service.run(None if args.no_telemetry else telemetry, progress, publisher)
         if progress is not None:
             progress.close()
         switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - switches
@@ -120,7 +129,8 @@ def main() -> None:
     trip = (f"frame round trip p50 {1e3 * m['frame_round_trip_p50_s']:.3f} ms, p99 {1e3 * m['frame_round_trip_p99_s']:.3f} ms"
             if m["frame_round_trip_p50_s"] is not None else "no bus")
     print(f"{args.config} at {loaded.run.controller.rate_hz:g} Hz for {args.duration:g} s, telemetry "
-          f"{'off' if args.no_telemetry else 'on'}{', progress bar' if args.progress else ''}, realtime {loaded.run.realtime.model_dump()}: {result.cycles} cycles, "
+          f"{'off' if args.no_telemetry else loaded.run.telemetry.format}{', progress bar' if args.progress else ''}"
+          f"{', live view with one client' if args.live else ''}, realtime {loaded.run.realtime.model_dump()}: {result.cycles} cycles, "
           f"missed deadlines {m['missed_deadlines']:.3%}, lateness of cycle starts p50 {m['lateness_p50']:.1%}, "
           f"p99 {m['lateness_p99']:.1%}, max {m['lateness_max']:.0%} of the period; {trip}; "
           f"{switches} involuntary context switches, {in_loop} garbage collections during the loop")
