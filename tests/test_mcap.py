@@ -137,3 +137,27 @@ def test_a_killed_run_leaves_a_readable_recording(tmp_path: Path) -> None:
     assert rows >= 256 and rows % 256 == 0  # whole blocks: at most the block in flight is lost
     assert np.array_equal(table["cycle"], np.arange(rows))
     assert np.allclose(table["time_s"], table["cycle"] * 1e-3, rtol=0, atol=1e-12)
+
+
+def test_a_recording_cut_anywhere_reads_as_a_prefix_of_the_run(both: dict[str, Path], tmp_path: Path) -> None:
+    from mcap.opcode import Opcode
+
+    data = (both["mcap"] / "telemetry.mcap").read_bytes()
+    csv = load_telemetry(both["csv"] / "telemetry.csv")
+    first_chunk_end = next(end for op, _, end in mcap_io._walk(data, 8) if op == Opcode.CHUNK)
+    # just after the first chunk (its message indexes not yet written: read record by record),
+    # and at arbitrary places (inside a record, between records)
+    cuts = [first_chunk_end, *(int(len(data) * f) for f in (0.1, 0.35, 0.6, 0.85, 0.999))]
+    longest = 0
+    for cut in cuts:
+        part = tmp_path / f"cut{cut}.mcap"
+        part.write_bytes(data[:cut])
+        table = mcap_io.load_mcap(part)
+        rows = len(table["cycle"])
+        assert np.array_equal(table["cycle"], np.arange(rows))
+        for name in csv:  # each value the run's own, or missing where its channel's message was cut off
+            got, want = table[name], csv[name][:rows]
+            assert np.all((got == want) | np.isnan(got) | (np.isnan(got) & np.isnan(want))), name
+        longest = max(longest, rows)
+    assert 0 < mcap_io.load_mcap(tmp_path / f"cut{first_chunk_end}.mcap")["cycle"].size < len(csv["cycle"])
+    assert longest > len(csv["cycle"]) // 2
