@@ -28,7 +28,7 @@ import signal
 import struct
 import sys
 from collections.abc import Iterator, Sequence
-from typing import Any, BinaryIO
+from typing import IO, Any, BinaryIO
 
 import numpy as np
 
@@ -44,7 +44,7 @@ RECORD_HEAD = struct.Struct("<cQ")
 _PARSE_BATCH = 1 << 16
 
 
-def send(pipe: BinaryIO, kind: bytes, payload: bytes | bytearray) -> None:
+def send(pipe: IO[bytes], kind: bytes, payload: bytes | bytearray) -> None:
     """One record to the recorder (``RECORD_HEAD``)."""
     pipe.write(RECORD_HEAD.pack(kind, len(payload)))
     pipe.write(payload)
@@ -114,7 +114,7 @@ def _selection(group: Group, force_scale: float) -> list[Any]:
     selection += [(pl.col(column) * force_scale).alias(name) for name, column in group.scaled]
     if "safety_state" in group.columns:
         state = pl.col("safety_state")
-        name = pl.when(state == 0).then(pl.lit(SAFETY_STATE_NAMES[0]))
+        name: Any = pl.when(state == 0).then(pl.lit(SAFETY_STATE_NAMES[0]))
         for code in sorted(SAFETY_STATE_NAMES)[1:]:
             name = name.when(state == code).then(pl.lit(SAFETY_STATE_NAMES[code]))
         selection.append(name.otherwise(pl.lit("unknown")).alias("safety_state_name"))
