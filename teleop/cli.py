@@ -74,6 +74,16 @@ def _non_negative_seed(text: str) -> int:
     return _whole_number(text, 0, 2**32 - 1, "the random generators' seeds")
 
 
+def _live_address(text: str) -> tuple[str, int, bool]:
+    """``--live [HOST:]PORT`` (teleop.live.parse_address); a bad one is argparse's exit 2 naming the option."""
+    from teleop.live import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _positive_int(text: str) -> int:
     return _whole_number(text, 1, 2**31 - 1, "at least 1")
 
@@ -177,6 +187,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="the random generators' seed, 0..4294967295 (default: the configuration's seed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="do not write positions.png and forces.png")
+    p.add_argument("--live", type=_live_address, default=None, metavar="[HOST:]PORT",
+                   help="serve the run live over the Foxglove WebSocket protocol (data only, no commands) on "
+                        "HOST (default 127.0.0.1; another host serves the data to the network) and PORT (0: a "
+                        "free one); the ws:// URL is printed on stderr")
     _backend_option(p)
     p.set_defaults(handler=cmd_run)
 
@@ -225,6 +239,22 @@ def _parser() -> argparse.ArgumentParser:
                    help="run nothing: draw the maps and sweep.md of the rows already in DIR/results.parquet")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_sweep)
+
+    p = sub.add_parser("tune", help="PID gains for a control rate from the robots' models; --write a configuration "
+                                    "that extends CONFIG with them",
+                       description="Choose PID gains for a control rate from each robot's nominal transfer "
+                                   "function (discrete closed loop: pole radius, gain and phase margins; the "
+                                   "tightest tracking they allow), check the slave's contact loop, propose the "
+                                   "lightest contact model it needs, and print why (teleop/tune.py). Exit 2 for a "
+                                   "rate that no gains serve.")
+    p.add_argument("config", type=Path, help="the run configuration, a YAML file (see configs/)")
+    p.add_argument("--rate", type=_rate_hz, required=True, metavar="HZ", help="the control rate to tune for, in Hz")
+    p.add_argument("--write", type=Path, default=None, metavar="NEW.yaml",
+                   help="write a configuration that extends CONFIG with the rate and the gains (never over an "
+                        "existing file, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --write file")
+    _backend_option(p)
+    p.set_defaults(handler=cmd_tune)
     return parser
 
 
@@ -235,6 +265,20 @@ def _engine_options(parser: argparse.ArgumentParser, what: str, extra_flags: tup
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="a running Dask scheduler (tcp://HOST:PORT, started with `dask scheduler`) to submit "
                              f"the {what} to, instead of a local cluster (default: DASK_SCHEDULER_ADDRESS if set)")
+
+
+def _rate_hz(text: str) -> float:
+    """--rate: a number of Hz within the control rates a loop can run, or argparse's error (exit 2)."""
+    from teleop.config.checks import CONTROL_RATE_RANGE_HZ
+
+    low, high = CONTROL_RATE_RANGE_HZ
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (a control rate in Hz)") from None
+    if not low <= value <= high:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"{text} Hz is outside {low:g}..{high:g} Hz (the control rates a loop can run)")
+    return value
 
 
 def cmd_devices(args: argparse.Namespace) -> int:
@@ -369,7 +413,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     run = loaded.run
     out = args.out if args.out is not None else Path("runs") / (run.name + ("_sim" if args.backend == "sim" else ""))
     results.prepare_output_dir(out, option=_out_option(args), force=args.force, marker=results.RUN_MARKER, what="run")
-    return execute_run(loaded, out, str(args.config), progress=not args.no_progress, plots=not args.no_plots).exit_code
+    return execute_run(loaded, out, str(args.config), progress=not args.no_progress, plots=not args.no_plots,
+                       live=args.live).exit_code
 
 
 @dataclass(frozen=True)
@@ -382,9 +427,11 @@ class RunOutcome:
     message: str = ""
 
 
-def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, plots: bool = True) -> RunOutcome:
+def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, plots: bool = True,
+                live: tuple[str, int, bool] | None = None) -> RunOutcome:
     """Run a validated configuration into the prepared directory ``out``, as ``teleop run`` does
-    (a sweep's points run through this too, so that their metrics are a plain run's)."""
+    (a sweep's points run through this too, so that their metrics are a plain run's); ``live``:
+    the live view's address (``--live``), None for none."""
     from teleop import results
     from teleop.service import Service
 
@@ -403,13 +450,19 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
     # written first: it marks the directory as a run's (``--force`` replaces only such a directory)
     (out / results.RUN_MARKER).write_text(yaml.safe_dump(loaded.raw, sort_keys=False))
     _warn_if_fallback_build()
+    telemetry_path = out / f"telemetry.{run.telemetry.format}"
+    try:
+        live_server = _start_live(live, service) if live is not None else None
+    except BaseException:
+        service.shutdown()
+        raise
     bar = _progress_bar(run.name) if progress else None
     failure: str | None = None
     from teleop.config import ConfigError
 
     try:
         service.start()
-        service.run(out / "telemetry.csv", bar)
+        service.run(telemetry_path, bar, live_server.publisher if live_server is not None else None)
     except ConfigError:  # a realtime option refused at the run's start: exit 2, nothing ran
         raise
     except Exception as exc:  # noqa: BLE001 - the run's record is still written below; nothing recorded is lost
@@ -423,6 +476,7 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
             print(f"shutdown incomplete: {type(exc).__name__}: {exc}", file=sys.stderr)
         if bar is not None:
             bar.close()  # type: ignore[attr-defined]
+        live_record = _stop_live(live_server)
     result = service.result
     if result is None:  # start() failed: no cycle ran, nothing was recorded
         return RunOutcome(EXIT_RUNTIME, None, f"run failed: {failure}")
@@ -430,9 +484,9 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
     # what only the run itself knows, kept beside its telemetry for `teleop report`
     record = {"stopped_by": failure if failure is not None else result.stopped_by,
               "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s,
-              **result.wall_clock_metrics(run.controller.period_s)}
+              **result.wall_clock_metrics(run.controller.period_s), **live_record}
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
-    metrics = _report(out, out / "telemetry.csv", loaded, record, plots=plots)
+    metrics = _report(out, telemetry_path, loaded, record, plots=plots)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if failure is not None:
         return RunOutcome(EXIT_RUNTIME, metrics, f"run failed: {failure}")
@@ -447,6 +501,39 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
     if metrics is None:
         return RunOutcome(EXIT_RUNTIME, None, "no metrics: the run recorded no telemetry")
     return RunOutcome(EXIT_OK, metrics)
+
+
+def _start_live(address: tuple[str, int, bool], service: Any) -> Any:
+    """The live view's server (teleop.live), before the devices start, so that a viewer can connect
+    and subscribe before the first cycle; its URL on stderr."""
+    from teleop.live import LiveServer, live_every
+    from teleop.results import ResultsError
+
+    host, port, exposed = address
+    run = service.run_config
+    if exposed:
+        print(f"warning: --live {host}:{port} serves the run's data to the network (every host that reaches "
+              "this one can watch; it never takes commands)", file=sys.stderr)
+    try:
+        live = LiveServer(host, port, service.telemetry_columns(), run.controller.force_scale,
+                          live_every(run.controller.rate_hz, run.telemetry.decimation, run.telemetry.live_rate_hz))
+    except RuntimeError as exc:  # the SDK's error: the port is taken, the host is not this machine's
+        raise ResultsError(f"--live {host}:{port}: cannot serve there: {exc}") from None
+    print(f"live: {live.url} (Foxglove: Open connection; layout docs/foxglove/teleop_layout.json)",
+          file=sys.stderr, flush=True)
+    return live
+
+
+def _stop_live(live: Any) -> dict[str, int]:
+    """Stop the live view; what it sent and dropped, for run.json."""
+    if live is None:
+        return {}
+    try:
+        live.close()
+    except RuntimeError as exc:
+        print(f"live view: {exc}", file=sys.stderr)
+    publisher = live.publisher
+    return {"live_rows_published": publisher.published, "live_rows_dropped": publisher.dropped}
 
 
 def _out_option(args: argparse.Namespace) -> str:
@@ -516,12 +603,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     loaded = load_config(config_path)
     record = _read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {
         "wall_s": _read_json(run_dir / "metrics.json").get("wall_s") if (run_dir / "metrics.json").exists() else None}
-    telemetry = run_dir / "telemetry.csv"
+    telemetry = next((path for path in (run_dir / "telemetry.csv", run_dir / "telemetry.mcap") if path.is_file()),
+                     run_dir / "telemetry.csv")
     if not telemetry.is_file():
         raise results.ResultsError(f"{telemetry}: missing; there is nothing to report on (telemetry.enabled was "
                                    "false, or the run did not start)")
     expected = record.get("telemetry_rows")
-    problem, whole_rows = results.check_telemetry(telemetry, expected if isinstance(expected, int) else None)
+    problem, whole_rows = results.check_telemetry(telemetry, expected if isinstance(expected, int) else None) if (
+        telemetry.suffix == ".csv") else _check_recording(telemetry, expected)
     target = run_dir
     if args.out is not None and not results.same_path(args.out, run_dir):
         results.prepare_output_dir(args.out, option="--out", force=args.force, marker="metrics.json", what="report")
@@ -540,6 +629,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     if record.get("stopped_by") is not None:
         print(f"the run was stopped early by {record['stopped_by']}", file=sys.stderr)
     return EXIT_OK if metrics is not None else EXIT_RUNTIME
+
+
+def _check_recording(path: Path, expected: Any) -> tuple[str | None, int]:
+    """results.check_telemetry for an MCAP recording: fewer rows than the run wrote is a problem."""
+    from teleop import mcap_io
+
+    rows = len(mcap_io.load_mcap(path)["time_s"])
+    if isinstance(expected, int) and rows < expected:
+        return f"holds {rows} rows of the {expected} the run wrote", rows
+    return None, rows
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -563,7 +662,7 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
     from teleop.service import WALL_CLOCK_METRICS
 
     if not telemetry.exists():
-        print(f"{telemetry.parent}: no telemetry.csv to report on", file=sys.stderr)
+        print(f"{telemetry.parent}: no {telemetry.name} to report on", file=sys.stderr)
         return None
     controller = loaded.run.controller
     heart = getattr(loaded.world, "heart", None)
@@ -624,6 +723,50 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar.close()
     print(study.markdown_tables(result))
     print(f"results in {out}/ (study.json, study.md, fig10_baseline.png, fig11_compensated.png)")
+    return EXIT_OK
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Gains for ``--rate`` (teleop/tune.py); the tuned configuration is validated before it is
+    written, and an existing file is refused without --force."""
+    from teleop import tune
+    from teleop.config import ConfigError, apply_overrides, load_config
+    from teleop.results import ResultsError
+
+    target: Path | None = args.write
+    if target is not None:
+        if target.suffix.lower() not in (".yaml", ".yml"):
+            raise ResultsError(f"--write {target}: a configuration file must end in .yaml or .yml")
+        if target.exists() and target.resolve() == args.config.resolve():
+            raise ResultsError(f"--write {target}: is CONFIG itself; the tuned configuration extends it: give another file")
+        if target.exists() and not args.force:
+            raise ResultsError(f"--write {target}: already exists; teleop tune never overwrites a file: pass --force "
+                               "to replace it, or give another file")
+        if not target.parent.is_dir() or not os.access(target.parent, os.W_OK):
+            raise ResultsError(f"--write {target}: cannot write there: {target.parent} is not a writable directory")
+    simulate = args.backend == "sim"
+    loaded = _load(args.config, [], simulate=simulate)
+    try:
+        tuning = tune.tune(loaded, args.rate)
+    except tune.TuneError as exc:
+        print(f"{args.config}: {exc}", file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    print(tuning.report())
+    try:
+        load_config(apply_overrides(loaded.raw, tune.overrides(tuning.overlay())))
+    except ConfigError as exc:
+        print(f"{args.config}: the configuration tuned for {args.rate:g} Hz does not validate"
+              f"{' (run with --backend sim)' if simulate else ''}:\n{exc}", file=sys.stderr)
+        return EXIT_INVALID_CONFIG
+    if target is not None:
+        command = f"teleop tune {args.config} --rate {args.rate:g}{' --backend sim' if simulate else ''} --write {target}"
+        try:
+            with open(target, "w" if args.force else "x", encoding="utf-8") as fh:
+                fh.write(tune.tuned_yaml(tuning, args.config, target, command))
+        except OSError as exc:
+            raise ResultsError(f"--write {target}: cannot write there: {exc.strerror or exc}") from None
+        print(f"wrote {target}: extends {args.config} with controller.rate_hz {args.rate:g} and the gains above"
+              + (" (valid with --backend sim: every device simulated in-process)" if simulate else ""))
     return EXIT_OK
 
 
