@@ -157,11 +157,12 @@ def test_refused_failed_and_safety_points_are_rows_and_a_rerun_runs_only_new_poi
 
 
 def test_a_killed_workers_point_is_rerun_by_the_engine(tmp_path: Path, scheduler: str) -> None:
-    """One point of 4 s; its worker process is killed (SIGKILL, by its pid) while it runs: Dask
-    reruns it on a worker that lives, and the sweep ends with its row, ok."""
+    """One point of 12 s (a few seconds of work, compiled: long enough to be killed inside); its
+    worker process is killed (SIGKILL, by its pid) while it runs: Dask reruns it on a worker that
+    lives, and the sweep ends with its row, ok."""
     from distributed import Client
 
-    sweep = write_sweep(tmp_path / "s.yaml", set={"duration_s": 4.0}, grid={"controller.force_scale": [0.63]})
+    sweep = write_sweep(tmp_path / "s.yaml", set={"duration_s": 12.0}, grid={"controller.force_scale": [0.63]})
     result: dict = {}
     thread = threading.Thread(target=lambda: result.update(summary=run_sweep(
         sweep, tmp_path / "out", scheduler=scheduler, maps_too=False)))
@@ -172,7 +173,7 @@ def test_a_killed_workers_point_is_rerun_by_the_engine(tmp_path: Path, scheduler
         while killed is None and time.monotonic() < deadline:
             busy = [worker for worker, tasks in client.processing().items() if tasks]
             if busy:
-                time.sleep(1.0)  # inside the run, not before it
+                time.sleep(0.5)  # inside the run, not before it
                 killed = client.run(os.getpid, workers=busy)[busy[0]]
                 os.kill(killed, signal.SIGKILL)
             time.sleep(0.1)
@@ -182,7 +183,7 @@ def test_a_killed_workers_point_is_rerun_by_the_engine(tmp_path: Path, scheduler
     summary = result["summary"]
     assert summary.ran == 1 and summary.counts["ok"] == 1
     [row] = pl.read_parquet(tmp_path / "out" / "results.parquet").iter_rows(named=True)
-    assert row["status"] == "ok" and row["cycles"] == 40000 and row["worker_pid"] != killed
+    assert row["status"] == "ok" and row["cycles"] == 120000 and row["worker_pid"] != killed
 
 
 def _blas_threads() -> int:

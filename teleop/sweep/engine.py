@@ -13,10 +13,9 @@ future raises ``KilledWorker``.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 from distributed import Client, Future, LocalCluster
@@ -39,26 +38,6 @@ def limit_blas_threads() -> None:
     the libraries it has not loaded yet (start ``dask worker`` with them set to be sure)."""
     for name, value in BLAS_THREAD_ENV.items():
         os.environ.setdefault(name, value)
-
-
-@contextlib.contextmanager
-def registry_snapshot() -> Iterator[None]:
-    """The backend registry read once for a block of work, instead of at every lookup.
-
-    ``drivers.registry.get_backend`` reads every entry point's distribution metadata at each call
-    (about 10 ms per backend, so a configuration's load costs a second or two); planning a sweep
-    loads one configuration per point, and a worker one per run. Within the block the registry is
-    what it was at its start (nothing registers backends during a sweep); after it, as it was.
-    """
-    from drivers import registry
-
-    scan = registry.available_backends
-    snapshot = scan()
-    registry.available_backends = lambda: dict(snapshot)  # type: ignore[assignment]
-    try:
-        yield
-    finally:
-        registry.available_backends = scan  # type: ignore[assignment]
 
 
 def warm_up() -> int:

@@ -164,11 +164,8 @@ def write_maps(frame: pl.DataFrame, parameters: Sequence[str], metrics: Sequence
     which the stability boundary is computed on a fine grid (two numeric parameters)."""
     import matplotlib
 
-    from teleop.sweep.engine import registry_snapshot
-
     matplotlib.use("Agg")
-    with registry_snapshot():
-        return [_write_map(frame, parameters, metric, out, boundary_config) for metric in metrics]
+    return [_write_map(frame, parameters, metric, out, boundary_config) for metric in metrics]
 
 
 def _write_map(frame: pl.DataFrame, parameters: Sequence[str], metric: str, out: Path,

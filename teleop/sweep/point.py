@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from teleop.sweep.engine import limit_blas_threads, registry_snapshot
+from teleop.sweep.engine import limit_blas_threads
 
 OK, REFUSED, FAILED, SAFETY = "ok", "refused", "failed", "safety"
 STATUSES = (OK, REFUSED, FAILED, SAFETY)
@@ -58,7 +58,7 @@ def run_point(raw: dict[str, Any], point_id: str, telemetry_dir: str | None) -> 
     out = Path(tempfile.mkdtemp(prefix="teleop-sweep-")) if scratch else Path(telemetry_dir or "")
     captured = io.StringIO()
     try:
-        with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured), registry_snapshot():
+        with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
             loaded = load_config(raw)
             identity = point_identity(loaded, loaded.run.seed)
             if identity != point_id:  # a worker whose code resolves the configuration otherwise

@@ -246,13 +246,6 @@ def _raw_identity(raw: dict[str, Any], seed: int) -> str:
 def plan_points(sweep: Sweep) -> list[Point]:
     """Every point and seed, validated: refused points carry their reason; a mistake of the sweep
     file itself is a ``ConfigError`` naming the file and the field."""
-    from teleop.sweep.engine import registry_snapshot
-
-    with registry_snapshot():
-        return _plan(sweep)
-
-
-def _plan(sweep: Sweep) -> list[Point]:
     from teleop.sweep.maps import analytic
 
     points = []
