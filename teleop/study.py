@@ -154,7 +154,7 @@ def run_trial(config: str, trial: Trial, overrides: tuple[str, ...], simulate: b
     draw = world.operator.draw  # type: ignore[union-attr]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    telemetry = out / "telemetry.csv"
+    telemetry = out / f"telemetry.{run.telemetry.format}"  # the file of telemetry.format
     with Service(loaded, output_dir=out) as service:
         result = service.run(telemetry)
     score = score_trial(
@@ -285,8 +285,9 @@ def _plot_first_pair(study: Mapping[str, Any], out: Path) -> None:
 
     seed = study["seeds"][0]
     for condition, figure in (("baseline", "fig10_baseline.png"), ("compensated", "fig11_compensated.png")):
-        telemetry = out / "trials" / f"{condition}_seed{seed}" / "telemetry.csv"
-        if telemetry.exists():
+        trial = out / "trials" / f"{condition}_seed{seed}"
+        telemetry = next((trial / name for name in ("telemetry.csv", "telemetry.mcap") if (trial / name).exists()), None)
+        if telemetry is not None:
             what = "without" if condition == "baseline" else "with"
             plots.plot_drawing_trial(analysis.load_telemetry(telemetry), out / figure,
                                      title=f"Drawing {what} motion compensation (seed {seed})")
