@@ -410,8 +410,10 @@ def _let_python_run() -> None:
 
 def _recorder(writer: TelemetryWriter | None, live: LivePublisher | None) -> Callable[[list[float]], None] | None:
     """What the loop hands each recorded row to: the telemetry writer, the live view, or both."""
-    if live is None or writer is None:
-        return writer.append if writer is not None else live.offer if live is not None else None
+    if writer is None:
+        return live.offer if live is not None else None
+    if live is None:
+        return writer.append
     append, offer = writer.append, live.offer
 
     def record_and_publish(row: list[float]) -> None:

@@ -37,8 +37,21 @@ def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, k
         u = (Kp + Ki T + Kd / T) e + Ki I - (Kd / T) e_prev,  x <- A x + B u,  I <- I + T e,  e_prev <- e
     """
     t = 1.0 / rate_hz
+    ad, bd, cd = zoh_state_space(num, den, t)
+    return closed_loop_pole_radius(ad, bd, cd, t, kp, ki, kd)
+
+
+def zoh_state_space(num: tuple[float, ...], den: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant ``num/den`` sampled with a zero-order hold every ``dt_s``: ``(A, B, C)``."""
     a, b, c, _ = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
-    ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), t, method="zoh")
+    ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt_s, method="zoh")
+    return ad, bd, cd
+
+
+def closed_loop_pole_radius(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, t: float,
+                            kp: float, ki: float, kd: float) -> float:
+    """:func:`pid_pole_radius` on a plant already sampled (:func:`zoh_state_space`): a search
+    over many gains at one rate samples it once."""
     n = ad.shape[0]
     error_gain = -(kp + ki * t + kd / t) * (bd @ cd)  # u's dependence on x through e = -C x
     if ki == 0.0:

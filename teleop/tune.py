@@ -42,7 +42,7 @@ from scipy.linalg import expm
 
 from drivers.registry import get_backend
 from teleop.impedance import Impedance, derive
-from teleop.stability import contact_loop_roots
+from teleop.stability import closed_loop_pole_radius, contact_loop_roots, zoh_state_space
 
 TransferFunction = tuple[tuple[float, ...], tuple[float, ...]]
 
@@ -103,8 +103,7 @@ class _DiscreteLoop:
         self.w_rad_s = np.logspace(-1.0, math.log10(0.999 * math.pi * rate_hz), 4000)
         z = np.exp(1j * self.w_rad_s * t)
         self._p = np.polyval(np.ravel(num_d), z) / np.polyval(den_d, z)
-        a, b, c, _ = signal.tf2ss(np.asarray(plant[0], float), np.asarray(plant[1], float))
-        self._ad, self._bd, self._cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), t, method="zoh")
+        self._ad, self._bd, self._cd = zoh_state_space(plant[0], plant[1], t)
         self._integral = t * z / (z - 1.0)  # rectangular integral, teleop.pid's
         self._derivative = (z - 1.0) / (t * z)  # backward difference
 
@@ -123,18 +122,8 @@ class _DiscreteLoop:
         return LoopQuality(kp, ki, kd, radius, gain_margin, phase_margin, bandwidth)
 
     def pole_radius(self, kp: float, ki: float, kd: float) -> float:
-        """:func:`teleop.stability.pid_pole_radius` (the same closed-loop state matrix), the plant
-        sampled once for every candidate rather than once each (tests/test_tune.py checks they agree)."""
-        t, ad, bd, cd = self.dt_s, self._ad, self._bd, self._cd
-        n = ad.shape[0]
-        top = [ad - (kp + ki * t + kd / t) * (bd @ cd)] + ([ki * bd] if ki > 0.0 else []) + [-(kd / t) * bd]
-        rows = [np.hstack(top)]
-        if ki > 0.0:
-            rows.append(np.hstack([-t * cd, np.ones((1, 1)), np.zeros((1, 1))]))
-        rows.append(np.hstack([-cd, np.zeros((1, len(top) - 1))]))
-        closed = np.vstack(rows)
-        assert closed.shape == (n + len(top) - 1,) * 2
-        return float(np.max(np.abs(np.linalg.eigvals(closed))))
+        """:func:`teleop.stability.pid_pole_radius`, the plant sampled once for every candidate."""
+        return closed_loop_pole_radius(self._ad, self._bd, self._cd, self.dt_s, kp, ki, kd)
 
 
 def _round(value: float, digits: int = 3) -> float:
