@@ -704,6 +704,7 @@ def cmd_study(args: argparse.Namespace) -> int:
         bar(done, total)
 
     from teleop.config import ConfigError
+    from teleop.sweep.engine import SchedulerError
 
     try:
         result = study.run_study(args.config, args.trials, out, overrides=tuple(args.overrides),
@@ -712,6 +713,9 @@ def cmd_study(args: argparse.Namespace) -> int:
                                  progress=None if args.no_progress else progress)
     except ConfigError:
         raise
+    except SchedulerError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
     except Exception as exc:  # noqa: BLE001 - a trial failed: say so, and where the finished ones are
         record = out / "trials.jsonl"
         where = (f"; the trials that finished are in {record}" if record.exists() and record.stat().st_size
@@ -772,6 +776,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Exit 0 when every point has its row (refused, failed and safety points are results too)."""
+    from teleop.sweep.engine import SchedulerError
     from teleop.sweep.runner import print_progress_bar, run_sweep
 
     out = args.out if args.out is not None else Path("runs") / f"{args.sweep.stem}_sweep"
@@ -780,6 +785,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         summary = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,
                             keep_telemetry=args.keep_telemetry, progress=update, maps_too=not args.no_maps,
                             run_points=not args.maps_only, announce=lambda text: print(text, file=sys.stderr))
+    except SchedulerError as exc:
+        close()
+        print(str(exc), file=sys.stderr)
+        return EXIT_INVALID_CONFIG
     finally:
         close()
     counts = ", ".join(f"{n} {status}" for status, n in summary.counts.items())

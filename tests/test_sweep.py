@@ -52,6 +52,15 @@ def test_a_bad_sweep_file_is_one_message_naming_the_file_and_field(
     assert not (tmp_path / "out").exists()  # nothing ran, nothing was written
 
 
+def test_a_malformed_scheduler_address_is_one_message_naming_the_option(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_sweep(tmp_path, grid={"controller.force_scale": [0.63]})
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress",
+                 "--scheduler", "not-an-address"]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler 'not-an-address': no Dask scheduler there" in err and "Traceback" not in err, err
+
+
 def test_a_grid_is_every_combination_with_every_seed_and_identities_tell_them_apart(tmp_path: Path) -> None:
     path = write_sweep(tmp_path, grid={"controller.force_scale": [0.5, 0.63], "world.heart.amplitude_m": [0.004, 0.005,
                                                                                                          0.006]},

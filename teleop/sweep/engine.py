@@ -54,19 +54,30 @@ def warm_up() -> int:
     return os.getpid()
 
 
+class SchedulerError(Exception):
+    """The scheduler named (``--scheduler`` or ``DASK_SCHEDULER_ADDRESS``) is not one: malformed, or
+    nothing answers there. The message names where the address came from."""
+
+
 class Pool:
     """A Dask client, with a local cluster of its own unless ``scheduler`` names one (a context manager)."""
 
     def __init__(self, *, max_workers: int | None = None, scheduler: str | None = None) -> None:
         self.workers = max(1, max_workers if max_workers is not None else (os.cpu_count() or 1))
         self.address = scheduler_address(scheduler)
+        self.address_source = "--scheduler" if scheduler else "DASK_SCHEDULER_ADDRESS"
         self.cluster: LocalCluster | None = None
         self.client: Client | None = None
 
     def __enter__(self) -> Pool:
         try:
             if self.address is not None:
-                self.client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
+                try:
+                    self.client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
+                except (ValueError, OSError, TimeoutError) as exc:
+                    raise SchedulerError(
+                        f"{self.address_source} {self.address!r}: no Dask scheduler there ({exc}); give a running "
+                        "one's address (tcp://HOST:PORT, from `dask scheduler`), or none for a local cluster") from None
             else:
                 self.cluster = LocalCluster(
                     n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
