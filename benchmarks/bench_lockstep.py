@@ -17,9 +17,12 @@ variants that many times in turn.
 from __future__ import annotations
 
 import argparse
+import base64
 import contextlib
 import json
+import os
 import platform
+import socket
 import struct
 import subprocess
 import sys
@@ -47,29 +50,81 @@ def _best_us(fn, calls: int = 20000, repeats: int = 3) -> float:
 def client(url: str) -> None:
     """``--client URL``: a Foxglove WebSocket client (subprotocol foxglove.sdk.v1) that subscribes
     to every channel, prints "subscribed", reads every message until the server closes, then
-    prints how many it read."""
-    from websockets.exceptions import ConnectionClosed
-    from websockets.sync.client import connect
+    prints how many it read.
 
+    Written on a bare socket (RFC 6455 framing: the server's frames unmasked, the client's masked),
+    counting the message frames without decoding them, so that it costs the machine little: it
+    stands in for a viewer, which would run on another machine, and on two cores a client in
+    Python that decodes every frame took as much CPU as the loop it watched.
+    """
+    host, _, port = url.removeprefix("ws://").rpartition(":")
+    sock = socket.create_connection((host.strip("[]"), int(port)), timeout=30)
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall((f"GET / HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                  "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+    buffer = bytearray()
+    while b"\r\n\r\n" not in buffer:
+        buffer += sock.recv(65536)
+    response, _, rest = bytes(buffer).partition(b"\r\n\r\n")
+    if not response.startswith(b"HTTP/1.1 101"):
+        raise RuntimeError(f"no WebSocket upgrade: {response[:80]!r}")
+    buffer = bytearray(rest)
+    at = 0  # where the next frame starts in buffer
+    channels: dict[int, str] = {}
+    subscribed = False
     messages = 0
-    with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=30, max_size=None) as ws:
-        channels: dict[int, str] = {}
-        deadline = time.monotonic() + 30
-        while "/teleop/faults" not in channels.values() and time.monotonic() < deadline:
-            frame = json.loads(ws.recv(timeout=30))
-            if frame["op"] == "advertise":
-                channels.update({c["id"]: c["topic"] for c in frame["channels"]})
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": i, "channelId": channel} for i, channel in enumerate(channels)]}))
-        print("subscribed", flush=True)
+    sock.settimeout(600)
+    while True:
+        while True:  # every whole frame in the buffer
+            if len(buffer) - at < 2:
+                break
+            opcode, length, head = buffer[at] & 0x0F, buffer[at + 1] & 0x7F, 2
+            if length == 126:
+                if len(buffer) - at < 4:
+                    break
+                length, head = struct.unpack_from(">H", buffer, at + 2)[0], 4
+            elif length == 127:
+                if len(buffer) - at < 10:
+                    break
+                length, head = struct.unpack_from(">Q", buffer, at + 2)[0], 10
+            if len(buffer) - at < head + length:
+                break
+            payload_at = at + head
+            if opcode == 2 and buffer[payload_at] == 1:  # a binary frame, op 1: a message
+                messages += 1
+            elif opcode == 1 and not subscribed:
+                frame = json.loads(bytes(buffer[payload_at:payload_at + length]))
+                if frame["op"] == "advertise":
+                    channels.update({c["id"]: c["topic"] for c in frame["channels"]})
+                if "/teleop/faults" in channels.values():
+                    subscribe = json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": i, "channelId": channel} for i, channel in enumerate(channels)]}).encode()
+                    sock.sendall(_masked_text_frame(subscribe))
+                    subscribed = True
+                    print("subscribed", flush=True)
+            elif opcode == 8:  # close
+                print(f"{messages} messages", flush=True)
+                return
+            at += head + length
+        del buffer[:at]
+        at = 0
         try:
-            while True:
-                frame = ws.recv(timeout=600)
-                if isinstance(frame, bytes) and struct.unpack_from("<B", frame)[0] == 1:
-                    messages += 1
-        except (ConnectionClosed, TimeoutError):
-            pass
-    print(f"{messages} messages", flush=True)
+            chunk = sock.recv(1 << 20)
+        except (TimeoutError, ConnectionError):
+            chunk = b""
+        if not chunk:
+            print(f"{messages} messages", flush=True)
+            return
+        buffer += chunk
+
+
+def _masked_text_frame(payload: bytes) -> bytes:
+    """A client's text frame (RFC 6455: FIN, opcode 1, masked)."""
+    mask = os.urandom(4)
+    size = len(payload)
+    head = bytes([0x81, 0x80 | size]) if size < 126 else bytes([0x81, 0x80 | 126]) + struct.pack(">H", size)
+    return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
 
 
 @contextlib.contextmanager

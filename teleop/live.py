@@ -23,22 +23,30 @@ Every message's timestamp is the run's time (``time_s``) in nanoseconds, as in t
 
 The control loop never waits for a client: it hands every Nth recorded row (N from
 ``telemetry.live_rate_hz``: decimated, not averaged) to a bounded deque, which drops the oldest
-row when full, and returns. A publisher thread drains the deque, encodes the rows and logs them to
-the server, whose own per-client queues drop the oldest message for a client that reads slowly.
+row when full, and returns. A sender thread drains the deque and writes the rows, as raw doubles,
+to the server's own process (:class:`LiveServer`), which encodes them and logs them to the
+foxglove-sdk server, whose per-client queues drop the oldest message for a client that reads slowly.
 """
 
 from __future__ import annotations
 
 import collections
+import io
 import ipaddress
 import json
 import math
+import select
+import signal
+import subprocess
+import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import IO, Any, BinaryIO
 
-from drivers.netft_transport import is_loopback
+import numpy as np
+
+from teleop import pipe_records
 
 #: the channel of the fault log
 FAULT_TOPIC = "/teleop/faults"
@@ -135,41 +143,126 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-class RowEncoder:
-    """Rows (``Service.telemetry_columns`` order) to each group's JSON message, as the live view
-    sends them (the MCAP recorder makes the same objects with polars, ``teleop.mcap_io``)."""
+class BlockEncoder:
+    """Blocks of rows (float64, ``Service.telemetry_columns`` order) to each group's JSON messages.
+    The live view's server and the MCAP recorder (``teleop.mcap_io``) encode alike.
+
+    Two ways to the same messages, by the block's size: polars for a recorder's block of thousands
+    of rows (about 15 us a row, every group's messages a column operation), and for the few rows
+    of a live block, where polars' cost per call (a millisecond) would dominate, each group's
+    template filled with the values' ``repr`` (the shortest text that reads back as the same
+    double, as ``json.dumps`` writes it), about 60 us a row. A non-finite value is null (JSON has no
+    NaN). tests/test_live.py checks that the two agree.
+    """
+
+    #: from this many rows a block goes through polars
+    POLARS_ROWS = 256
 
     def __init__(self, columns: Sequence[str], force_scale: float) -> None:
         self.columns = list(columns)
         self.groups = channel_groups(self.columns)
         self.force_scale = force_scale
         index = {name: i for i, name in enumerate(self.columns)}
-        self._plans = [([(name, index[name]) for name in (*KEY_COLUMNS, *g.columns)],
-                        [(name, index[column]) for name, column in g.scaled], index.get("safety_state", -1)
-                        if "safety_state" in g.columns else -1)
-                       for g in self.groups]
         self._time_index = index["time_s"]
+        self._plans = [_GroupPlan(g, index) for g in self.groups]
+        self._selections: list[list[Any]] | None = None  # polars' expressions, made on first use
 
-    def encode(self, row: Sequence[float]) -> list[bytes]:
-        """One JSON payload per group, in ``groups`` order."""
+    def encode(self, block: np.ndarray) -> tuple[list[int], list[list[bytes]]]:
+        """``(log times in ns, one list per group of one payload per row)`` of a ``(rows, columns)`` block."""
+        rows = np.asarray(block, dtype=np.float64).reshape(-1, len(self.columns))
+        return self.encode_with_polars(rows) if len(rows) >= self.POLARS_ROWS else self.encode_row_by_row(rows)
+
+    def encode_with_polars(self, rows: np.ndarray) -> tuple[list[int], list[list[bytes]]]:
+        import polars as pl
+
+        if self._selections is None:
+            self._selections = [_selection(g, self.force_scale) for g in self.groups]
+        frame = pl.DataFrame(rows, schema=self.columns, orient="row")
+        times = (frame.get_column("time_s") * 1e9).round().cast(pl.Int64).to_list()
         payloads = []
-        k_f = self.force_scale
-        for plain, scaled, safety in self._plans:
-            message: dict[str, Any] = {name: _finite(float(row[i])) for name, i in plain}
-            for name, i in scaled:
-                message[name] = _finite(k_f * float(row[i]))
-            if safety >= 0:
-                message["safety_state_name"] = safety_state_name(float(row[safety]))
-            payloads.append(json.dumps(message, allow_nan=False).encode())
-        return payloads
+        for selection in self._selections:
+            out = io.BytesIO()
+            frame.select(selection).write_ndjson(out)  # a non-finite value is null
+            payloads.append(out.getvalue().split(b"\n")[:frame.height])
+        return times, payloads
 
-    def time_ns(self, row: Sequence[float]) -> int:
-        return time_ns(float(row[self._time_index]))
+    def encode_row_by_row(self, rows: np.ndarray) -> tuple[list[int], list[list[bytes]]]:
+        finite = np.isfinite(rows).all(axis=1).tolist()
+        times = [time_ns(t) for t in rows[:, self._time_index].tolist()]
+        payloads: list[list[bytes]] = [[] for _ in self._plans]
+        k_f = self.force_scale
+        for row, all_finite in zip(rows.tolist(), finite):
+            for out, plan in zip(payloads, self._plans):
+                values = [row[i] for i in plan.plain] + [k_f * row[i] for i in plan.scaled]
+                out.append(plan.fill(values, row) if all_finite else plan.fill_slowly(values, row))
+        return times, payloads
+
+
+class _GroupPlan:
+    """Where one group's fields come from in a row, and its message's template."""
+
+    def __init__(self, group: Group, index: dict[str, int]) -> None:
+        self.plain = [index[name] for name in (*KEY_COLUMNS, *group.columns)]
+        self.scaled = [index[column] for _, column in group.scaled]
+        self.safety = index["safety_state"] if "safety_state" in group.columns else -1
+        self.fields = group.fields()
+        parts = [f"{json.dumps(name)}:%r" for name in self.fields]
+        if self.safety >= 0:
+            parts.append('"safety_state_name":%s')
+        self.template = "{" + ",".join(parts) + "}"
+
+    def fill(self, values: list[Any], row: list[float]) -> bytes:
+        if self.safety >= 0:
+            values.append(json.dumps(safety_state_name(row[self.safety])))
+        return (self.template % tuple(values)).encode()
+
+    def fill_slowly(self, values: list[float], row: list[float]) -> bytes:
+        message: dict[str, Any] = {name: _finite(value) for name, value in zip(self.fields, values)}
+        if self.safety >= 0:
+            message["safety_state_name"] = safety_state_name(row[self.safety])
+        return json.dumps(message, allow_nan=False).encode()
+
+
+def _selection(group: Group, force_scale: float) -> list[Any]:
+    """The polars expressions of one group's message, field by field."""
+    import polars as pl
+
+    selection: list[Any] = [pl.col(name) for name in (*KEY_COLUMNS, *group.columns)]
+    selection += [(pl.col(column) * force_scale).alias(name) for name, column in group.scaled]
+    if "safety_state" in group.columns:
+        state = pl.col("safety_state")
+        name: Any = pl.when(state == 0).then(pl.lit(SAFETY_STATE_NAMES[0]))
+        for code in sorted(SAFETY_STATE_NAMES)[1:]:
+            name = name.when(state == code).then(pl.lit(SAFETY_STATE_NAMES[code]))
+        selection.append(name.otherwise(pl.lit("unknown")).alias("safety_state_name"))
+    return selection
+
+
+def log_block(channels: Sequence[Any], encoder: BlockEncoder, block: np.ndarray) -> None:
+    """A block's messages to the channels (``encoder.groups`` order), row after row, every
+    channel's message of a row together: in log-time order."""
+    times, payloads = encoder.encode(block)
+    logs = [channel.log for channel in channels]
+    for i, at in enumerate(times):
+        for log, messages in zip(logs, payloads):
+            log(messages[i], at)
 
 
 def safety_state_name(code: float) -> str:
     """``safety_state``'s name ("unknown" for a code the supervisor never writes)."""
-    return SAFETY_STATE_NAMES.get(int(code), "unknown") if math.isfinite(code) else "unknown"
+    # a float finds the int key it equals: 1.0 is "hold"; NaN and 1.5 find nothing
+    return SAFETY_STATE_NAMES.get(code, "unknown")  # type: ignore[call-overload]
+
+
+def fault_record(fault: Any) -> bytes:
+    """A latched ``SafetyFault`` as the pipe's ``F`` record (``teleop.pipe_records``)."""
+    return json.dumps({"time_ns": time_ns(fault.time_s), "log": fault_log(fault).decode()}).encode()
+
+
+def log_fault(log_channel: Any, record: bytes) -> None:
+    """A fault's ``F`` record (:func:`fault_record`) to the fault log's channel."""
+    fault = json.loads(record)
+    log_channel.log(fault["log"].encode(), fault["time_ns"])
 
 
 def fault_log(fault: Any) -> bytes:
@@ -183,6 +276,9 @@ def fault_log(fault: Any) -> bytes:
 def parse_address(text: str) -> tuple[str, int, bool]:
     """``--live [HOST:]PORT`` to ``(host, port, explicit_non_loopback)``; ``ValueError`` saying
     what is wrong. The host defaults to 127.0.0.1; ``[::1]:PORT`` for an IPv6 address."""
+    # imported here: the server's process (``serve``) need not import the drivers
+    from drivers.netft_transport import is_loopback
+
     text = text.strip()
     host, sep, port_text = text.rpartition(":")
     if not sep:
@@ -207,37 +303,34 @@ def _is_ip(host: str) -> bool:
 
 
 class LivePublisher:
-    """The loop's side (``offer``) and the publisher thread of the live view.
+    """The loop's side of the live view (``offer``) and the thread that sends the rows it keeps to
+    the server's process (``sink``: its standard input, ``teleop.pipe_records``).
 
     ``every``: offer keeps every Nth row it is given. ``queue_rows``: the deque's bound; when the
-    publisher falls behind, the oldest rows go (``dropped`` counts them). ``faults``: the
-    supervisor's fault list, read by the publisher thread (new entries become Log messages).
+    sender falls behind (the server's process is slow to read), the oldest rows go (``dropped``
+    counts them). ``faults``: the supervisor's fault list, read by the sender thread (each new
+    entry is sent for a Log message). ``poll_s``: how often the sender wakes: 50 times a second
+    is more than a display redraws, and each wake takes the GIL from the loop.
     """
 
-    def __init__(self, encoder: RowEncoder, context: Any, every: int = 1, queue_rows: int = 256,
-                 poll_s: float = 0.005) -> None:
-        import foxglove
-
-        self.encoder = encoder
+    def __init__(self, sink: IO[bytes], every: int = 1, queue_rows: int = 256, poll_s: float = 0.02) -> None:
         self.every = max(1, int(every))
-        self._channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base
-                          for g in encoder.groups]
-        self._log_channel = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base
+        self._sink = sink
         self._queue: collections.deque[tuple[float, ...]] = collections.deque(maxlen=queue_rows)
         self._countdown = 1  # offer keeps the row when this reaches 0: the first row is kept
         self.queued = 0  # rows put in the deque
-        self.published = 0  # rows sent (each as one message per channel)
+        self.published = 0  # rows sent to the server's process
         self.faults: Sequence[Any] = ()
         self._faults_sent = 0
         self._poll_s = poll_s
         self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._publish_loop, name="live-publisher", daemon=True)
+        self._thread = threading.Thread(target=self._send_loop, name="live-sender", daemon=True)
         self._thread.start()
 
     @property
     def dropped(self) -> int:
-        """Rows the deque dropped (oldest first) because the publisher had not taken them yet."""
+        """Rows the deque dropped (oldest first) because the sender had not taken them yet."""
         return self.queued - self.published - len(self._queue)
 
     def offer(self, row: Sequence[float]) -> None:
@@ -248,7 +341,7 @@ class LivePublisher:
             self._queue.append(tuple(row))
             self.queued += 1
 
-    def _publish_loop(self) -> None:
+    def _send_loop(self) -> None:
         try:
             while not self._stop.wait(self._poll_s):
                 self._drain()
@@ -257,21 +350,22 @@ class LivePublisher:
             self._error = exc
 
     def _drain(self) -> None:
-        queue, encoder, channels = self._queue, self.encoder, self._channels
+        queue = self._queue
+        rows = []
         while queue:
-            row = queue.popleft()
-            at = encoder.time_ns(row)
-            for channel, payload in zip(channels, encoder.encode(row)):
-                channel.log(payload, at)
-            self.published += 1
+            rows.append(queue.popleft())
+        if rows:
+            # one write of raw doubles: the pipe's write releases the GIL, the encoding is the server's
+            pipe_records.send(self._sink, pipe_records.ROWS, np.asarray(rows, dtype=np.float64).tobytes())
+            self.published += len(rows)
         faults = self.faults
         while self._faults_sent < len(faults):
-            fault = faults[self._faults_sent]
-            self._log_channel.log(fault_log(fault), time_ns(fault.time_s))
+            pipe_records.send(self._sink, pipe_records.FAULT, fault_record(faults[self._faults_sent]))
             self._faults_sent += 1
+        self._sink.flush()
 
     def close(self) -> None:
-        """Publish what is queued, stop the thread. Safe to call twice."""
+        """Send what is queued, stop the thread. Safe to call twice."""
         self._stop.set()
         self._thread.join(timeout=10.0)
         if self._error is not None:
@@ -280,23 +374,41 @@ class LivePublisher:
 
 
 class LiveServer:
-    """A Foxglove WebSocket server on ``host:port`` (port 0: a free one, read back as ``port``)
-    and the publisher that feeds it. ``close`` stops both."""
+    """The live view of a run: a Foxglove WebSocket server on ``host:port`` (port 0: a free one,
+    read back as ``port``) in a process of its own (``python -m teleop.live serve``), and the
+    publisher that feeds it. ``close`` stops both; ``RuntimeError`` if the server cannot start.
+
+    Why a process: the SDK takes one call per message, and JSON-encoding six messages per row,
+    with the GIL held, slowed a lockstep run by a fifth (``benchmarks/bench_lockstep.py --live``);
+    in its own process the encoding runs on the other core, as the MCAP recorder's does.
+    """
 
     def __init__(self, host: str, port: int, columns: Sequence[str], force_scale: float, every: int,
-                 queue_rows: int = 256) -> None:
-        import foxglove
-
-        self.context = foxglove.Context()  # this run's channels only, not the SDK's global ones
-        self.server = foxglove.start_server(name="teleop", host=host, port=port, context=self.context,
-                                            capabilities=[], supported_encodings=["json"])
+                 queue_rows: int = 256, start_timeout_s: float = 30.0) -> None:
         self.host = host
-        self.port = int(self.server.port)
+        self._process = subprocess.Popen([sys.executable, "-m", "teleop.live", "serve", host, str(port)],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         try:
-            self.publisher = LivePublisher(RowEncoder(columns, force_scale), self.context, every, queue_rows)
+            assert self._process.stdin is not None and self._process.stdout is not None
+            pipe_records.send(self._process.stdin, pipe_records.HEADER, pipe_records.header(list(columns), force_scale))
+            self._process.stdin.flush()
+            self.port = self._await_port(self._process.stdout, start_timeout_s)
+            self.publisher = LivePublisher(self._process.stdin, every, queue_rows)
         except BaseException:
-            self.server.stop()
+            self._stop_process()
             raise
+
+    def _await_port(self, stdout: IO[bytes], timeout_s: float) -> int:
+        """The server's first line: ``port N`` once it listens, or ``error MESSAGE``."""
+        ready, _, _ = select.select([stdout], [], [], timeout_s)
+        line = stdout.readline().decode(errors="replace").strip() if ready else ""
+        kind, _, text = line.partition(" ")
+        if kind == "port" and text.isdigit():
+            return int(text)
+        if kind == "error":
+            raise RuntimeError(text)
+        raise RuntimeError(f"the live view's server did not start within {timeout_s:g} s"
+                           if not ready else f"the live view's server said {line!r}")
 
     @property
     def url(self) -> str:
@@ -307,7 +419,22 @@ class LiveServer:
         try:
             self.publisher.close()
         finally:
-            self.server.stop()
+            self._stop_process()
+
+    def _stop_process(self) -> None:
+        """End the server's input (it then stops serving and exits); by its pid if it does not."""
+        try:
+            if self._process.stdin is not None:
+                self._process.stdin.close()
+        except OSError:  # it is gone already
+            pass
+        try:
+            self._process.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+        if self._process.stdout is not None:
+            self._process.stdout.close()
 
     def __enter__(self) -> LiveServer:
         return self
@@ -316,6 +443,56 @@ class LiveServer:
         self.close()
 
 
+def serve(host: str, port: int, stream: BinaryIO, announce: IO[str]) -> int:
+    """The server's process: serve the channels of the header on ``stream`` and publish its rows
+    and faults until it ends; ``port N`` (or ``error MESSAGE``) on ``announce`` once listening."""
+    import foxglove
+
+    kind, header = pipe_records.read_record(stream)
+    if kind != pipe_records.HEADER or header is None:
+        print("error the live view's server got no header", file=announce, flush=True)
+        return 2
+    spec = json.loads(header)
+    encoder = BlockEncoder(spec["columns"], float(spec["force_scale"]))
+    context = foxglove.Context()  # this run's channels only, not the SDK's global ones
+    channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base for g in encoder.groups]
+    log_channel = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base
+    try:
+        # no capability: a client may not publish, call a service or set a parameter
+        server = foxglove.start_server(name="teleop", host=host, port=port, context=context,
+                                       capabilities=[], supported_encodings=["json"])
+    except RuntimeError as exc:  # the port is taken, the host is not this machine's
+        print(f"error {exc}", file=announce, flush=True)
+        return 2
+    print(f"port {server.port}", file=announce, flush=True)
+    try:
+        while True:
+            kind, payload = pipe_records.read_record(stream)
+            if kind is None or payload is None:
+                return 0
+            if kind == pipe_records.FAULT:
+                log_fault(log_channel, payload)
+                continue
+            log_block(channels, encoder, np.frombuffer(payload, dtype=np.float64))
+    finally:
+        server.stop()
+
+
 def live_every(rate_hz: float, decimation: int, live_rate_hz: float) -> int:
     """Which recorded rows the live view keeps: every Nth, for about ``live_rate_hz`` per second."""
     return max(1, int(round(rate_hz / (decimation * live_rate_hz))))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 3 or args[0] != "serve" or not args[2].isdigit():
+        print("usage: python -m teleop.live serve HOST PORT  (rows from standard input)", file=sys.stderr)
+        return 2
+    # The run's process handles the signals and closes the pipe; the server then stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    return serve(args[1], int(args[2]), sys.stdin.buffer, sys.stdout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -9,8 +9,8 @@ the telemetry's column order, so that :func:`load_mcap` gives back the table ``t
 would have held, value for value (a non-finite value is ``null`` in JSON, read back as NaN).
 
 Why a process of its own (``python -m teleop.mcap_io record PATH``, started by
-``teleop.telemetry.McapTelemetryWriter``, fed each block of raw doubles through a pipe): the
-SDK logs one message per call, about a microsecond of Python and Rust each with the GIL held, and
+``teleop.telemetry.McapTelemetryWriter``, fed each block of raw doubles through a pipe: ``teleop.pipe_records``):
+the SDK logs one message per call, about a microsecond of Python and Rust each with the GIL held, and
 a 10 kHz run makes six messages a cycle. In the loop's process that would hold the GIL longer than
 the cycle itself; in its own process it runs on the other core and the loop's process only
 writes the blocks to a pipe (without the GIL). The recorder ignores SIGINT and SIGTERM and
@@ -28,26 +28,26 @@ import signal
 import struct
 import sys
 from collections.abc import Iterator, Sequence
-from typing import IO, Any, BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
-from teleop.live import FAULT_TOPIC, KEY_COLUMNS, LOG_SCHEMA, SAFETY_STATE_NAMES, Group, channel_groups
+from teleop.live import (
+    FAULT_TOPIC,
+    KEY_COLUMNS,
+    LOG_SCHEMA,
+    BlockEncoder,
+    Group,
+    channel_groups,
+    log_block,
+    log_fault,
+)
+from teleop.pipe_records import FAULT, HEADER, read_record
 
 #: the metadata record that keeps the column order
 METADATA_NAME = "teleop"
-#: a record on the recorder's pipe: one byte of kind, a little-endian uint64 of length, the payload.
-#: kinds: H (the header: JSON of columns and force_scale, first), R (a block of rows, float64), F (a
-#: fault: JSON of time_s and the foxglove.Log payload)
-RECORD_HEAD = struct.Struct("<cQ")
 #: messages per channel parsed at once when reading (bounds the memory of the raw JSON)
 _PARSE_BATCH = 1 << 16
-
-
-def send(pipe: IO[bytes], kind: bytes, payload: bytes | bytearray) -> None:
-    """One record to the recorder (``RECORD_HEAD``)."""
-    pipe.write(RECORD_HEAD.pack(kind, len(payload)))
-    pipe.write(payload)
 
 
 # -- writing: the recorder process -------------------------------------------------------------
@@ -56,92 +56,37 @@ def record(path: str, stream: BinaryIO) -> int:
     """Write the recording at ``path`` from the records on ``stream`` until it ends; 0 when it
     ended between records, 1 when inside one (that record is lost, the file still finished)."""
     import foxglove
-    import polars as pl
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-    kind, header = _read_record(stream)
-    if kind != b"H" or header is None:
+    kind, header = read_record(stream)
+    if kind != HEADER or header is None:
         print(f"{path}: the recorder got no header", file=sys.stderr)
         return 1
     spec = json.loads(header)
     columns: list[str] = spec["columns"]
     force_scale = float(spec["force_scale"])
-    groups = channel_groups(columns)
-    width = len(columns)
+    encoder = BlockEncoder(columns, force_scale)
     context = foxglove.Context()
     # zstd level 1 in this thread: a third less CPU than the default level for 5 % more bytes
     options = MCAPWriteOptions(compression=MCAPCompression.Zstd, profile="", compression_threads=0, compression_level=1)
     writer = foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options)
     try:
         writer.write_metadata(METADATA_NAME, {"columns": json.dumps(columns), "force_scale": repr(force_scale)})
-        channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base for g in groups]
+        channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base for g in encoder.groups]
         log_channel = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base
-        selections = [_selection(g, force_scale) for g in groups]
         while True:
-            kind, payload = _read_record(stream)
+            kind, payload = read_record(stream)
             if kind is None:
                 return 0
             if payload is None:
                 print(f"{path}: the recorder's input ended inside a record: its rows are lost", file=sys.stderr)
                 return 1
-            if kind == b"F":
-                fault = json.loads(payload)
-                log_channel.log(fault["log"].encode(), fault["time_ns"])
+            if kind == FAULT:
+                log_fault(log_channel, payload)
                 continue
-            rows = len(payload) // (8 * width)
-            block = np.frombuffer(payload, dtype=np.float64).reshape(rows, width)
-            frame = pl.DataFrame(block, schema=columns, orient="row")
-            times = (frame.get_column("time_s") * 1e9).round().cast(pl.Int64).to_list()
-            lines = []
-            for selection in selections:
-                out = io.BytesIO()
-                frame.select(selection).write_ndjson(out)
-                lines.append(out.getvalue().split(b"\n"))
-            # row after row, every channel's message of a row together: in log-time order
-            logs = [channel.log for channel in channels]
-            for i, at in enumerate(times):
-                for log, payloads in zip(logs, lines):
-                    log(payloads[i], at)
+            log_block(channels, encoder, np.frombuffer(payload, dtype=np.float64))
     finally:
         writer.close()
-
-
-def _selection(group: Group, force_scale: float) -> list[Any]:
-    """The polars expressions of one group's message, field by field (``RowEncoder.encode``'s)."""
-    import polars as pl
-
-    selection: list[Any] = [pl.col(name) for name in (*KEY_COLUMNS, *group.columns)]
-    selection += [(pl.col(column) * force_scale).alias(name) for name, column in group.scaled]
-    if "safety_state" in group.columns:
-        state = pl.col("safety_state")
-        name: Any = pl.when(state == 0).then(pl.lit(SAFETY_STATE_NAMES[0]))
-        for code in sorted(SAFETY_STATE_NAMES)[1:]:
-            name = name.when(state == code).then(pl.lit(SAFETY_STATE_NAMES[code]))
-        selection.append(name.otherwise(pl.lit("unknown")).alias("safety_state_name"))
-    return selection
-
-
-def _read_record(stream: BinaryIO) -> tuple[bytes | None, bytes | None]:
-    """The next record: (None, None) at the end of the input, (kind, None) if it ends inside one."""
-    head = _read_exactly(stream, RECORD_HEAD.size)
-    if not head:
-        return None, None
-    if len(head) < RECORD_HEAD.size:
-        return b"?", None
-    kind, length = RECORD_HEAD.unpack(head)
-    payload = _read_exactly(stream, length)
-    return (kind, payload) if len(payload) == length else (kind, None)
-
-
-def _read_exactly(stream: BinaryIO, size: int) -> bytes:
-    parts, left = [], size
-    while left:
-        part = stream.read(left)
-        if not part:
-            break
-        parts.append(part)
-        left -= len(part)
-    return b"".join(parts)
 
 
 # -- reading -----------------------------------------------------------------------------------

@@ -20,7 +20,6 @@ crash loses at most the block being filled and the one being appended.
 from __future__ import annotations
 
 import io
-import json
 import os
 import queue
 import shutil
@@ -34,6 +33,8 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+
+from teleop import pipe_records
 
 
 class TelemetryWriter:
@@ -164,27 +165,22 @@ class McapTelemetryWriter(TelemetryWriter):
         super().__init__(path, columns, block_rows)
 
     def _open(self) -> None:
-        from teleop import mcap_io
-
         self._process = subprocess.Popen([sys.executable, "-m", "teleop.mcap_io", "record", str(self.path)],
                                          stdin=subprocess.PIPE)
         assert self._process.stdin is not None
         self._pipe = self._process.stdin
-        self._send = mcap_io.send
-        self._send(self._pipe, b"H", json.dumps({"columns": self.columns, "force_scale": self.force_scale}).encode())
+        pipe_records.send(self._pipe, pipe_records.HEADER, pipe_records.header(self.columns, self.force_scale))
 
     def _write_block(self, rows: int, data: bytearray) -> None:
-        self._send(self._pipe, b"R", data)
+        pipe_records.send(self._pipe, pipe_records.ROWS, data)
         self._send_faults()
         self._pipe.flush()
 
     def _send_faults(self) -> None:
-        from teleop.live import fault_log, time_ns
+        from teleop.live import fault_record
 
         while self._faults_sent < len(self.faults):
-            fault = self.faults[self._faults_sent]
-            self._send(self._pipe, b"F", json.dumps({"time_ns": time_ns(fault.time_s),
-                                                     "log": fault_log(fault).decode()}).encode())
+            pipe_records.send(self._pipe, pipe_records.FAULT, fault_record(self.faults[self._faults_sent]))
             self._faults_sent += 1
 
     def _finish(self) -> None:

@@ -93,16 +93,38 @@ def test_channels_need_the_row_keys() -> None:
         live.channel_groups(["cycle", "contact"])
 
 
-def test_encoded_messages_are_the_row() -> None:
+def test_encoded_messages_are_the_rows() -> None:
     columns = ["cycle", "time_s", "contact", "hand_force_x_n", "safety_state", "truth_heart_position_m"]
-    encoder = live.RowEncoder(columns, force_scale=0.63)
-    row = [7.0, 0.0007, 1.0, 2.5, 1.0, math.nan]
-    messages = {g.topic: json.loads(p) for g, p in zip(encoder.groups, encoder.encode(row))}
-    assert messages["/teleop/forces"] == {"cycle": 7.0, "time_s": 0.0007, "hand_force_x_n": 2.5,
-                                          "scaled_hand_force_x_n": 0.63 * 2.5}
-    assert messages["/teleop/safety"]["safety_state_name"] == "hold"
-    assert messages["/sim/truth"]["truth_heart_position_m"] is None  # JSON has no NaN
-    assert encoder.time_ns(row) == 700_000
+    encoder = live.BlockEncoder(columns, force_scale=0.63)
+    block = np.array([[7.0, 0.0007, 1.0, 2.5, 1.0, math.nan], [8.0, 0.0008, 0.0, -1e-300, 7.0, 0.1]])
+    times, payloads = encoder.encode(block)
+    assert times == [700_000, 800_000]
+    first, second = ({g.topic: json.loads(p[i]) for g, p in zip(encoder.groups, payloads)} for i in (0, 1))
+    assert first["/teleop/forces"] == {"cycle": 7.0, "time_s": 0.0007, "hand_force_x_n": 2.5,
+                                       "scaled_hand_force_x_n": 0.63 * 2.5}
+    assert first["/teleop/safety"] == {"cycle": 7.0, "time_s": 0.0007, "safety_state": 1.0, "safety_state_name": "hold"}
+    assert first["/sim/truth"]["truth_heart_position_m"] is None  # JSON has no NaN
+    assert second["/teleop/forces"]["hand_force_x_n"] == -1e-300  # every digit
+    assert second["/teleop/safety"]["safety_state_name"] == "unknown"
+    assert second["/sim/truth"]["truth_heart_position_m"] == 0.1
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=st.integers(1, 40), data=st.data())
+def test_the_two_encodings_agree(rows: int, data: Any) -> None:
+    """polars (a recorder's large blocks) and the templates (a live view's few rows): the same messages."""
+    columns = ["cycle", "time_s", "contact", "hand_force_x_n", "tissue_force_x_n", "safety_state", "truth_x_m"]
+    value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1.0, 2.0, 3.0, 1.5, -0.0]))
+    block = np.array(data.draw(st.lists(st.lists(value, min_size=len(columns), max_size=len(columns)),
+                                        min_size=rows, max_size=rows)), dtype=np.float64)
+    block[:, 1] = np.abs(np.nan_to_num(block[:, 1], posinf=1.0, neginf=1.0)) % 1e6  # a time, as the loop writes it
+    encoder = live.BlockEncoder(columns, force_scale=0.63)
+    by_polars, by_template = encoder.encode_with_polars(block), encoder.encode_row_by_row(block)
+    assert by_polars[0] == by_template[0]
+    for polars_group, template_group in zip(by_polars[1], by_template[1]):
+        assert len(polars_group) == len(template_group) == rows
+        for a, b in zip(polars_group, template_group):
+            assert json.loads(a) == json.loads(b), (a, b)
 
 
 # -- the option --------------------------------------------------------------------------------
@@ -155,28 +177,36 @@ def test_non_loopback_host_warns_and_a_refused_address_is_exit_2(
 
 # -- the queue -----------------------------------------------------------------------------------
 
-def test_publisher_keeps_every_nth_and_drops_the_oldest(tmp_path: Path) -> None:
-    import foxglove
-    from mcap.reader import make_reader
+def test_publisher_keeps_every_nth_and_drops_the_oldest() -> None:
+    import io
 
-    columns = ["cycle", "time_s", "contact"]
-    context = foxglove.Context()
-    recording = tmp_path / "seen.mcap"
-    writer = foxglove.open_mcap(recording, context=context)  # a sink that sees what the server would
+    from teleop import pipe_records
+
+    sink = io.BytesIO()  # what the server's process would read
     # a publisher that does not drain until closed: the loop's offers must never wait for it
-    publisher = live.LivePublisher(live.RowEncoder(columns, 1.0), context, every=3, queue_rows=16, poll_s=600.0)
+    publisher = live.LivePublisher(sink, every=3, queue_rows=16, poll_s=600.0)
     start = time.perf_counter()
     for k in range(3000):
         publisher.offer([float(k), k * 1e-3, 0.0])
     offered_s = time.perf_counter() - start
     assert publisher.queued == 1000 and publisher.dropped == 1000 - 16
+    assert sink.getvalue() == b""
     publisher.close()
-    writer.close()
     assert publisher.published == 16 and publisher.dropped == 984
-    with open(recording, "rb") as fh:
-        cycles = [json.loads(m.data)["cycle"] for _, c, m in make_reader(fh).iter_messages() if c.topic == "/teleop/contact"]
-    assert cycles == [float(k) for k in range(3000 - 48, 3000, 3)]  # the newest 16 of every third row
+    sink.seek(0)
+    kind, payload = pipe_records.read_record(sink)
+    assert kind == pipe_records.ROWS and payload is not None
+    rows = np.frombuffer(payload, dtype=np.float64).reshape(-1, 3)
+    assert rows[:, 0].tolist() == [float(k) for k in range(3000 - 48, 3000, 3)]  # the newest 16 of every third row
+    assert pipe_records.read_record(sink) == (None, None)
     assert offered_s < 5.0  # loose: 3000 offers that never block
+
+
+def test_a_taken_port_is_a_runtime_error_naming_the_sdk_reason() -> None:
+    columns = ["cycle", "time_s", "contact"]
+    with live.LiveServer("127.0.0.1", 0, columns, 1.0, every=1) as first, pytest.raises(RuntimeError) as refused:
+        live.LiveServer("127.0.0.1", first.port, columns, 1.0, every=1)
+    assert str(refused.value)  # the SDK's words, which the CLI puts after "--live HOST:PORT: cannot serve there"
 
 
 # -- a real client against a running `teleop run --live` ------------------------------------------
@@ -317,3 +347,25 @@ def test_a_client_that_stops_reading_does_not_stop_the_run(live_run: Any) -> Non
     assert record["live_rows_published"] + record["live_rows_dropped"] == 2000  # every row offered, none waited
     assert record["wall_s"] < 2.0 * 10  # loose: a blocked loop would never have ended
     assert np.isfinite(record["missed_deadlines"])
+
+
+def test_a_latched_fault_is_a_foxglove_log_message_live(live_run: Any) -> None:
+    # the slave's sensor fails 1.5 s into a 3 s run on the wall clock: the supervisor latches a fault
+    run, out = live_run("duration_s=3", "faults=[{kind: nan, device: slave_sensor, at_s: 1.5}]")
+    logs: list[tuple[int, dict[str, Any]]] = []
+    with connect(run.url(), subprotocols=[SUBPROTOCOL], open_timeout=30, max_size=None) as ws:
+        subscriptions = _subscribe(ws, _advertised(ws, 30.0))
+        fault_subscription = next(sub for sub, c in subscriptions.items() if c["topic"] == live.FAULT_TOPIC)
+        deadline = time.monotonic() + 60.0
+        while not logs and time.monotonic() < deadline:
+            frame = ws.recv(timeout=30.0)
+            if isinstance(frame, bytes):
+                _, sub, stamp_ns = struct.unpack_from("<BIQ", frame)
+                if sub == fault_subscription:
+                    logs.append((stamp_ns, json.loads(frame[13:])))
+    assert run.wait() == cli.EXIT_SAFETY_FAULT, "".join(run.stderr)
+    faults = json.loads((out / "safety.json").read_text())["faults"]
+    assert logs, "no fault log message while the run was watched"
+    stamp_ns, log = logs[0]
+    assert log["level"] == live.LOG_LEVEL_ERROR and faults[0]["kind"] in log["message"]
+    assert stamp_ns == live.time_ns(faults[0]["time_s"]) == log["timestamp"]["sec"] * 10**9 + log["timestamp"]["nsec"]
