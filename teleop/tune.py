@@ -19,7 +19,10 @@ highest first gain crossover, the tracking bandwidth) among those meeting every 
 
 The slave's contact loop (its contact model, its PID, its plant, the tissue, the force sensor's
 filter) is checked in discrete time too (:func:`contact_loop`: its least damped mode must have a
-damping ratio of at least ``contact_damping_ratio``, 0.03, vs 0.035 of configs/vcan_mva.yaml), and
+damping ratio of at least ``contact_damping_ratio``, 0.05; configs/vcan_mva.yaml's, found by hand,
+has 0.035. At 0.03 the Quanser's tuned contact loop at 2 kHz rang at 1000 rad/s, damping ratio
+0.033, and its force MAE came to 0.200-0.214 N, at the paper's 0.20 N band; at 0.05 the tuned runs
+of both models at 1, 2 and 5 kHz are 0.11-0.18 N: tests/test_tune.py), and
 reported with :func:`teleop.stability.contact_loop_roots`'s continuous roots. Where no candidate
 gains keep it so with the configured contact model, the lightest contact-model mass that some do
 is searched (the stiffness and damping ratio kept: a lower natural frequency) and proposed.
@@ -54,7 +57,7 @@ class Margins:
     min_decay_per_s: float = 20.0
     gain_margin_db: float = 6.0
     phase_margin_deg: float = 30.0
-    contact_damping_ratio: float = 0.03
+    contact_damping_ratio: float = 0.05
 
     def pole_radius_max(self, rate_hz: float) -> float:
         return math.exp(-self.min_decay_per_s / rate_hz)

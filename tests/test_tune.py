@@ -1,7 +1,6 @@
 """teleop tune (teleop/tune.py, `teleop tune`): gains for a control rate on the PHANToM (sim_mva) and
 the Quanser (exp_mva) models, their margins, the contact loop, the written configuration, and the
-refusals. Two full runs (one per model, at 5 kHz, the costliest rate) check the paper's bands; the
-other rates get their stability checks and a short run through the first contact."""
+refusals. A full run of each model at each rate checks the paper's bands."""
 
 from __future__ import annotations
 
@@ -190,28 +189,18 @@ def test_the_1khz_phantom_gains_are_of_the_quality_of_the_hand_found_ones(tuned)
 
 
 @pytest.mark.parametrize("model", list(MODELS))
-@pytest.mark.parametrize("rate", RATES_HZ[:2])
-def test_a_short_run_of_the_tuned_configuration_touches_the_heart_and_stays_safe(tuned, tmp_path, model, rate) -> None:
-    """Through the first contact and a few heartbeats of it: the contact loop holds (contact firm
-    within a few touches, no fault), at the rates the full runs below do not cover."""
-    _, path = tuned[(model, rate)]
-    duration = {"phantom": 13.0, "quanser": 9.5}[model]  # contact from about 10 s and 6 s on
-    code, metrics = _run(path, tmp_path / "run", f"duration_s={duration}")
-    assert code == 0 and metrics["safety_state"] == "ok" and metrics["faults"] == []
-    assert metrics["contact_episodes"] <= 5 and metrics["firm_contact_s"] >= 2.5  # exp_mva: a few touches first, as by hand
-    assert metrics["force_mae_n"] <= FORCE_MAE_MAX_N
-
-
-@pytest.mark.parametrize("model", list(MODELS))
-def test_a_full_run_at_5khz_meets_the_paper_bands(tuned, tmp_path, model) -> None:
+@pytest.mark.parametrize("rate", RATES_HZ)
+def test_a_full_run_of_the_tuned_configuration_meets_the_paper_bands(tuned, tmp_path, model, rate) -> None:
     """sim_mva's whole 40 s; exp_mva's first 25 s (its first 2 N and 3.5 N holds: 19 s of firm
-    contact, of its 55 s), to keep the suite's time."""
-    _, path = tuned[(model, 5000.0)]
+    contact, of its 55 s), to keep the suite's time. The contact loop holds: firm contact within a
+    few touches (exp_mva touches a few times first, as with the gains found by hand), no fault."""
+    _, path = tuned[(model, rate)]
     code, metrics = _run(path, tmp_path / "run", *(["duration_s=25"] if model == "quanser" else []))
     assert code == 0 and metrics["safety_state"] == "ok" and metrics["faults"] == []
     assert HFCS_RATIO_BAND[0] <= metrics["hfcs_ratio"] <= HFCS_RATIO_BAND[1]
     assert metrics["force_mae_n"] <= FORCE_MAE_MAX_N
     assert metrics["firm_contact_s"] >= FIRM_CONTACT_MIN_S
+    assert metrics["contact_episodes"] <= 5
 
 
 # --------------------------------------------------------------------------------------------
