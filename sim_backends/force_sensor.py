@@ -36,12 +36,12 @@ from collections.abc import Callable
 from typing import Any, ClassVar, Final
 
 import numpy as np
-from scipy import signal
 
 from mypy_extensions import mypyc_attr
 
 from drivers import ForceSensor, Wrench
 from drivers.types import WRENCH_AXES
+from sim_backends import lti
 from sim_backends.config import (  # noqa: F401 - re-exported: the backend's own configuration
     ATIGammaConfig,
     ForceSensorConfig,
@@ -193,7 +193,7 @@ class SimForceSensor(ForceSensor):
         self._driven = tuple(i for i in range(3) if body.world_axis_index[i] is not None)
         self._constant_truth = [m * g[i] if i < 3 else 0.0 for i in range(6)]
         self._sos = (
-            signal.butter(config.filter_order, config.filter_cutoff_hz, fs=config.sample_rate_hz, output="sos")
+            lti.butter_lowpass_sos(config.filter_order, config.filter_cutoff_hz, config.sample_rate_hz)
             if config.filter_cutoff_hz is not None
             else None
         )
@@ -222,7 +222,7 @@ class SimForceSensor(ForceSensor):
     def _steady_state(self, value: float) -> list[list[float]]:
         if self._sos is None:
             return []
-        return (signal.sosfilt_zi(self._sos) * value).tolist()  # type: ignore[no-any-return]
+        return (lti.sosfilt_zi(self._sos) * value).tolist()  # type: ignore[no-any-return]
 
     def _refill_blocks(self) -> None:
         """The next chunk of samples computed ahead (the generator fills arrays in order, so a block

@@ -10,16 +10,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
+
+from sim_backends import lti
 
 
 class LinearAxis:
     """Position/effort transfer function ``num(s)/den(s)`` with relative degree >= 2.
 
-    State-space form from ``scipy.signal.tf2ss``; ZOH discretization from
-    ``scipy.signal.cont2discrete``. Position is ``C x``; velocity is ``C A x``, exact because
-    ``C B = 0`` for relative degree >= 2. ``acceleration_m_s2`` is the mean acceleration over the
-    last step, ``(v[k+1] - v[k]) / dt``, which is what an accelerometer averaging over the step reads.
+    State-space form from ``lti.tf2ss``; ZOH discretization from ``lti.zoh`` (scipy.signal's
+    ``tf2ss`` and ``cont2discrete``, the same arithmetic, without scipy.signal's import time).
+    Position is ``C x``; velocity is ``C A x``, exact because ``C B = 0`` for relative degree >= 2.
+    ``acceleration_m_s2`` is the mean acceleration over the last step, ``(v[k+1] - v[k]) / dt``,
+    which is what an accelerometer averaging over the step reads.
 
     ``hold()`` is a holding brake: the axis is locked where it is, at rest (its state set to the
     rest state at that position, ``A x = 0``, ``C x = p``), and steps leave it there whatever the
@@ -32,8 +35,8 @@ class LinearAxis:
         den_arr = np.atleast_1d(np.asarray(den, dtype=float))
         if len(np.trim_zeros(den_arr, "f")) - len(np.trim_zeros(num_arr, "f")) < 2:
             raise ValueError("LinearAxis needs a transfer function of relative degree >= 2 (position from effort)")
-        a, b, c, _ = signal.tf2ss(num_arr, den_arr)
-        ad, bd, _, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt_s, method="zoh")
+        a, b, c, _ = lti.tf2ss(num_arr, den_arr)
+        ad, bd = lti.zoh(a, b, dt_s)
         self.dt_s: float = dt_s
         self._order: int = a.shape[0]
         # Python floats, not numpy scalars: arithmetic on numpy scalars costs ten times more

@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel
-from scipy import signal
 
 from drivers.registry import get_backend
+from sim_backends import lti
 
 if TYPE_CHECKING:
     from teleop.config import ConfigIssue, PIDSpec, RunConfig
@@ -43,9 +43,9 @@ def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, k
 
 def zoh_state_space(num: tuple[float, ...], den: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plant ``num/den`` sampled with a zero-order hold every ``dt_s``: ``(A, B, C)``."""
-    a, b, c, _ = signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
-    ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt_s, method="zoh")
-    return ad, bd, cd
+    a, b, c, _ = lti.tf2ss(np.asarray(num, float), np.asarray(den, float))
+    ad, bd = lti.zoh(a, b, dt_s)
+    return ad, bd, c
 
 
 def closed_loop_pole_radius(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, t: float,
