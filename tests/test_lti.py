@@ -294,15 +294,19 @@ def test_malformed_sections_are_refused_by_name(sos, match):
 
 
 # -- the point of it ---------------------------------------------------------------------------------------
-def test_teleop_runs_imports_leave_scipy_signal_out():
-    """The modules ``teleop run`` imports (the CLI, the service, the world, the sensors, the
-    stability check) do not import scipy.signal (about 0.85 s) nor scipy.stats, which it pulls in;
-    the tuner does, and keeps doing (it is not on the run's path)."""
-    probe = ("import sys, teleop.cli, teleop.service, teleop.stability, teleop.analysis, sim_backends.world, "
-             "sim_backends.force_sensor, sim_backends.phantom, sim_backends.quanser; "
+def scipy_parts_imported(modules: str) -> list[str]:
+    """Which of scipy.signal and scipy.stats a fresh interpreter has loaded after importing ``modules``."""
+    probe = (f"import sys, {modules}; "
              "print(sorted({m.split('.')[1] for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))}))")
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
-    assert done.stdout.strip() == "[]", done.stdout
-    probe_tune = "import sys, teleop.tune; print('scipy.signal' in sys.modules)"
-    done = subprocess.run([sys.executable, "-c", probe_tune], capture_output=True, text=True, timeout=120, check=True)
-    assert done.stdout.strip() == "True"
+    return eval(done.stdout)  # noqa: S307 - a list of str printed by the probe above
+
+
+def test_teleop_runs_imports_leave_scipy_signal_out():
+    """The modules ``teleop run`` imports (the CLI, the service, the world, the sensors, the
+    robots, the stability check, the metrics) load neither scipy.signal (0.7-0.85 s) nor
+    scipy.stats, which it pulls in; the probe does see scipy.signal when it is imported."""
+    run = ("teleop.cli, teleop.service, teleop.stability, teleop.analysis, sim_backends.world, "
+           "sim_backends.force_sensor, sim_backends.phantom, sim_backends.quanser")
+    assert scipy_parts_imported(run) == []
+    assert "signal" in scipy_parts_imported(run + ", scipy.signal")
