@@ -10,6 +10,7 @@ off ``teleop run``'s import path, which is why the module exists.
 
 from __future__ import annotations
 
+import ast
 import math
 import subprocess
 import sys
@@ -299,7 +300,7 @@ def scipy_parts_imported(modules: str) -> list[str]:
     probe = (f"import sys, {modules}; "
              "print(sorted({m.split('.')[1] for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))}))")
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
-    return eval(done.stdout)  # noqa: S307 - a list of str printed by the probe above
+    return ast.literal_eval(done.stdout)  # the list of str the probe printed
 
 
 def test_teleop_runs_imports_leave_scipy_signal_out():
