@@ -8,12 +8,12 @@ columns are used only where a measured signal does not exist (see each function)
 
 One module per job, their names re-exported here:
 
-* :mod:`~teleop.analysis.loading`: reading a telemetry CSV file, whole or in blocks;
+* :mod:`~teleop.analysis.loading`: reading a telemetry file, whole or in blocks (cut by rows);
 * :mod:`~teleop.analysis.contact`: contact runs and the firm-contact period;
 * :mod:`~teleop.analysis.spectral`: the spectral toolkit (amplitudes of sinusoids, its error bounds);
 * :mod:`~teleop.analysis.compensation`: HFCS and LFCS over the firm-contact window;
 * :mod:`~teleop.analysis.streaming`: the metrics over a table given block after block;
-* :mod:`~teleop.analysis.metrics`: the metrics of a table or a file, and their keys
+* :mod:`~teleop.analysis.metrics`: the metrics of a table, a file or any blocks, and their keys
   (:func:`metric_keys`, read off the metrics themselves);
 * :mod:`~teleop.analysis.serialize`: the metrics as strict JSON (NaN as ``null``).
 """
@@ -22,8 +22,8 @@ from __future__ import annotations
 
 from teleop.analysis.compensation import SpectralAnalysis, analyze_spectra, column, heart_signal
 from teleop.analysis.contact import contact_episodes, contact_runs, firm_contact_interval, sample_period
-from teleop.analysis.loading import BLOCK_BYTES, load_telemetry, telemetry_blocks, telemetry_header
-from teleop.analysis.metrics import METRIC_KEYS, compute_metrics, metric_keys, metrics_of_file
+from teleop.analysis.loading import BLOCK_BYTES, block_rows, load_telemetry, row_blocks, telemetry_blocks, telemetry_header
+from teleop.analysis.metrics import METRIC_KEYS, compute_metrics, metric_keys, metrics_of_blocks, metrics_of_file
 from teleop.analysis.serialize import json_value, metrics_from_json, metrics_to_json, write_metrics_json
 from teleop.analysis.spectral import (
     PAD_FACTOR,
@@ -50,6 +50,7 @@ __all__ = [
     "SpectralAnalysis",
     "amplitude_spectrum",
     "analyze_spectra",
+    "block_rows",
     "column",
     "compute_metrics",
     "contact_episodes",
@@ -62,9 +63,11 @@ __all__ = [
     "low_frequency_amplitude",
     "metric_keys",
     "metrics_from_json",
+    "metrics_of_blocks",
     "metrics_of_file",
     "metrics_to_json",
     "naive_fft_amplitude",
+    "row_blocks",
     "sample_period",
     "sinusoid_amplitude",
     "sinusoid_amplitude_lsq",

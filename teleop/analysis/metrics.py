@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from teleop.analysis.compensation import _columns
 from teleop.analysis.loading import telemetry_blocks, telemetry_header
-from teleop.analysis.streaming import MetricsAccumulator, _span_amplitude, _streamed_sinusoid_amplitude
+from teleop.analysis.streaming import Blocks, MetricsAccumulator, _span_amplitude, _streamed_sinusoid_amplitude
 
 
 def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: str = "x",
@@ -28,8 +28,8 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
     ``force_scale`` is ``k_f``; ``axis`` the switched axis (the paper's simulation: ``"x"``).
     "Firm contact" is :func:`firm_contact_interval` of the ``contact`` column; "outside" is every
     other sample. Signals are the measured ones (``*_{axis}_*`` columns); means skip NaN samples.
-    :func:`metrics_of_file` computes the same from a telemetry file in blocks, in memory that
-    does not grow with the length of the run.
+    :func:`metrics_of_file` computes the same from a telemetry file in blocks (:func:`metrics_of_blocks`
+    from any source of blocks), in memory that does not grow with the length of the run.
 
     ``hfcs_m``, ``hfcs_ratio``, ``lfcs_m``, ``lfcs_ratio``
         See :func:`analyze_spectra` (zero-padded, interpolated Hamming FFT over firm contact).
@@ -91,31 +91,49 @@ def compute_metrics(table: Mapping[str, Any] | Any, force_scale: float, axis: st
 def metrics_of_file(path: str | os.PathLike[str], force_scale: float, axis: str = "x",
                     heart_frequency_rad_s: float | None = None, heart_amplitude_m: float | None = None,
                     wall_s: float | None = None, n_rows: int | None = None) -> dict[str, float | int]:
-    """:func:`compute_metrics` of a telemetry CSV file (its first ``n_rows`` rows), read in blocks.
+    """:func:`compute_metrics` of a telemetry file (its first ``n_rows`` rows), read in blocks
+    (:func:`metrics_of_blocks` of :func:`telemetry_blocks`)."""
+    names = telemetry_header(path)
+    if "time_s" not in names:
+        raise ValueError(f"{os.fspath(path)}: no time_s column")
 
-    Memory does not grow with the file's length: the whole-run metrics are sums and extremes
+    def blocks(columns: Sequence[str], rows: int | None, first_row: int) -> Iterator[dict[str, np.ndarray]]:
+        return telemetry_blocks(path, columns, n_rows=rows, first_row=first_row)
+
+    return metrics_of_blocks(names, blocks, force_scale, axis, heart_frequency_rad_s, heart_amplitude_m, wall_s,
+                             n_rows)
+
+
+def metrics_of_blocks(names: Sequence[str], blocks: Blocks, force_scale: float, axis: str = "x",
+                      heart_frequency_rad_s: float | None = None, heart_amplitude_m: float | None = None,
+                      wall_s: float | None = None, n_rows: int | None = None) -> dict[str, float | int]:
+    """:func:`compute_metrics` of a telemetry table of columns ``names`` given in blocks (its first
+    ``n_rows`` rows): ``blocks(columns, n_rows, first_row)``, as :func:`telemetry_blocks` of a file
+    gives them, or ``teleop.telemetry.MemoryTelemetryWriter.blocks`` of a run's telemetry kept in
+    memory. The same blocks of the same values give the same metrics, to the last bit.
+
+    Memory does not grow with the table's length: the whole-run metrics are sums and extremes
     taken block by block (:class:`MetricsAccumulator`), and only the firm-contact window's rows are
     kept for its spectra. The operator's force at the heart frequency, taken from the first to the
     last contact (which in a long run with many contacts spans most of it), is the same estimator
     evaluated only at the frequencies it reads (:func:`_streamed_sinusoid_amplitude`), in a second
-    pass over the file when that span is more than the firm window. The values are those of
-    :func:`compute_metrics` of :func:`load_telemetry`'s table, up to rounding (sums in another order).
+    pass over the blocks when that span is more than the firm window. The values are those of
+    :func:`compute_metrics` of the whole table, up to rounding (sums in another order).
     """
-    names = telemetry_header(path)
     if "time_s" not in names:
-        raise ValueError(f"{os.fspath(path)}: no time_s column")
+        raise ValueError("the telemetry has no time_s column")
     accumulator = MetricsAccumulator(names, force_scale, axis)
-    for block in telemetry_blocks(path, accumulator.columns, n_rows=n_rows):
+    for block in blocks(accumulator.columns, n_rows, 0):
         accumulator.add(block)
 
     def rows(start: int, stop: int, wanted: list[str]) -> dict[str, np.ndarray]:
         last = stop if n_rows is None else min(stop, n_rows)
-        parts = list(telemetry_blocks(path, wanted, n_rows=last, first_row=start))
+        parts = list(blocks(wanted, last, start))
         return {name: np.concatenate([part[name] for part in parts]) if parts else np.empty(0) for name in wanted}
 
     def span_amplitude(start: int, stop: int, frequency_hz: float) -> float:
         return _streamed_sinusoid_amplitude(
-            path, accumulator.hand_force, start, stop, frequency_hz, accumulator.period, n_rows)
+            blocks, accumulator.hand_force, start, stop, frequency_hz, accumulator.period, n_rows)
 
     return accumulator.finish(heart_frequency_rad_s, heart_amplitude_m, wall_s, rows, span_amplitude)
 

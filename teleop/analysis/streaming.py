@@ -1,9 +1,10 @@
 """The metrics over a telemetry table given block after block (:class:`MetricsAccumulator`).
 
-:func:`~teleop.analysis.metrics.metrics_of_file` takes the metrics from a telemetry file read in
-blocks (:func:`~teleop.analysis.loading.telemetry_blocks`), in memory that does not grow with the
-run: the whole-run metrics are sums and extremes over the blocks (:class:`MetricsAccumulator`, which
-:func:`~teleop.analysis.metrics.compute_metrics` runs over one block), and only the firm-contact
+:func:`~teleop.analysis.metrics.metrics_of_blocks` takes the metrics from a telemetry table given
+in blocks (a file's, :func:`~teleop.analysis.loading.telemetry_blocks`, or one kept in memory), in
+memory that does not grow with the run: the whole-run metrics are sums and extremes over the
+blocks (:class:`MetricsAccumulator`, which :func:`~teleop.analysis.metrics.compute_metrics` runs
+over one block), and only the firm-contact
 window's rows are kept. The operator's force at the heart frequency, over a span of many contacts,
 is summed block after block at the only frequencies it reads
 (:func:`_streamed_sinusoid_amplitude`, :class:`~teleop.analysis.spectral._BandSpectrum`).
@@ -12,23 +13,28 @@ is summed block after block at the only frequencies it reads
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
 from teleop.analysis.compensation import analyze_spectra
 from teleop.analysis.contact import _contact_mask, sample_period
-from teleop.analysis.loading import telemetry_blocks
 from teleop.analysis.spectral import _MIN_SAMPLES, _band_peak, _BandSpectrum, _fill_gaps, _heart_band
 
 
-def _streamed_sinusoid_amplitude(path: str | os.PathLike[str], name: str, start: int, stop: int,
+#: a telemetry table's blocks (:func:`~teleop.analysis.loading.telemetry_blocks` of a file, or
+#: ``teleop.telemetry.MemoryTelemetryWriter.blocks``): ``blocks(columns, n_rows, first_row)``, the
+#: rows ``first_row`` up to ``n_rows`` (None: the end) in blocks of
+#: :func:`~teleop.analysis.loading.block_rows` rows
+Blocks = Callable[[Sequence[str], Optional[int], int], Iterator[dict[str, np.ndarray]]]
+
+
+def _streamed_sinusoid_amplitude(blocks: Blocks, name: str, start: int, stop: int,
                                  frequency_hz: float, period: float, n_rows: int | None) -> float:
-    """``fh_heart_amplitude_n`` of rows ``start..stop-1`` of a telemetry file's column ``name``
+    """``fh_heart_amplitude_n`` of rows ``start..stop-1`` of a telemetry table's column ``name``
     (:func:`_span_amplitude`), in memory that does not grow with the span: :class:`_BandSpectrum`.
 
     The sample period (the median step of ``time_s`` over the span) is known only after a pass,
@@ -43,9 +49,9 @@ def _streamed_sinusoid_amplitude(path: str | os.PathLike[str], name: str, start:
         steps = _Steps()
         spectrum = (_BandSpectrum(n, dt, *_heart_band(n, dt, frequency_hz), detrend=True)
                     if n >= _MIN_SAMPLES and math.isfinite(dt) and dt > 0 else None)
-        for block in telemetry_blocks(path, [name, "time_s"], n_rows=last, first_row=start):
+        for block in blocks([name, "time_s"], last, start):
             if not np.isfinite(block[name]).all():
-                parts = list(telemetry_blocks(path, [name, "time_s"], n_rows=last, first_row=start))
+                parts = list(blocks([name, "time_s"], last, start))
                 return _span_amplitude(np.concatenate([p[name] for p in parts]),
                                        np.concatenate([p["time_s"] for p in parts]), frequency_hz)
             steps.add(block["time_s"])
