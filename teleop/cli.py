@@ -428,10 +428,13 @@ class RunOutcome:
 
 
 def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, plots: bool = True,
-                live: tuple[str, int, bool] | None = None) -> RunOutcome:
+                live: tuple[str, int, bool] | None = None, keep_telemetry: bool = True) -> RunOutcome:
     """Run a validated configuration into the prepared directory ``out``, as ``teleop run`` does
     (a sweep's points run through this too, so that their metrics are a plain run's); ``live``:
-    the live view's address (``--live``), None for none."""
+    the live view's address (``--live``), None for none. ``keep_telemetry=False`` (a sweep's
+    point): the telemetry is kept in memory for the metrics, not written to ``out``, if it fits in
+    :data:`MEMORY_TELEMETRY_BYTES` (the same metrics, to the last bit, without a file to format
+    and parse again); a longer run's goes to its file, as with ``True``."""
     from teleop import results
     from teleop.service import Service
 
@@ -439,7 +442,10 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
     service = Service(loaded, output_dir=out, source=source)
     try:
         service.build()
-        _check_telemetry_space(service, out)
+        memory = None if keep_telemetry else _memory_telemetry(service, out)
+        if memory is None:
+            _check_telemetry_space(service, out)
+        service.telemetry_sink = memory
     except RuntimeError as exc:  # a bus that will not open: the hardware, not the configuration
         service.shutdown()
         print(f"run failed: {exc}", file=sys.stderr)
@@ -486,7 +492,7 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
               "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s,
               **result.wall_clock_metrics(run.controller.period_s), **live_record}
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
-    metrics = _report(out, telemetry_path, loaded, record, plots=plots)
+    metrics = _report(out, telemetry_path, loaded, record, plots=plots, memory=memory)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if failure is not None:
         return RunOutcome(EXIT_RUNTIME, metrics, f"run failed: {failure}")
@@ -541,6 +547,34 @@ def _out_option(args: argparse.Namespace) -> str:
     return "--out" if args.out is not None else "the default --out"
 
 
+#: the most telemetry a run keeps in memory rather than in a file when it is not kept
+#: (``execute_run(keep_telemetry=False)``, a sweep's point): 8 bytes a value, 80 MB for the 40 s of
+#: configs/sim_mva.yaml, per worker
+MEMORY_TELEMETRY_BYTES = 1 << 29
+
+
+def _expected_telemetry(service: Any) -> tuple[int, int]:
+    """(rows, columns) of the telemetry the built ``service`` will record."""
+    from teleop import results
+
+    run = service.run_config
+    cycles = int(round(run.duration_s * run.controller.rate_hz))
+    return results.expected_rows(cycles, run.telemetry.decimation), len(service.telemetry_columns())
+
+
+def _memory_telemetry(service: Any, out: Path) -> Any:
+    """A ``MemoryTelemetryWriter`` for the built ``service``'s telemetry, or None if it records none
+    or would need more than :data:`MEMORY_TELEMETRY_BYTES`."""
+    from teleop.telemetry import MemoryTelemetryWriter
+
+    telemetry = service.run_config.telemetry
+    rows, columns = _expected_telemetry(service)
+    if not telemetry.enabled or 8 * rows * columns > MEMORY_TELEMETRY_BYTES:
+        return None
+    return MemoryTelemetryWriter(out / f"telemetry.{telemetry.format}", service.telemetry_columns(),
+                                 telemetry.block_rows)
+
+
 def _check_telemetry_space(service: Any, out: Path) -> None:
     """Refuse a run whose telemetry cannot fit on the disk; announce a large one (teleop.results)."""
     from teleop import results
@@ -548,9 +582,8 @@ def _check_telemetry_space(service: Any, out: Path) -> None:
     run = service.run_config
     if not run.telemetry.enabled:
         return
-    cycles = int(round(run.duration_s * run.controller.rate_hz))
-    columns = len(service.telemetry_columns())
-    needed = results.telemetry_bytes(results.expected_rows(cycles, run.telemetry.decimation), columns)
+    rows, columns = _expected_telemetry(service)
+    needed = results.telemetry_bytes(rows, columns)
     warning = results.check_disk_space(out, needed, f"the telemetry of {run.duration_s:g} s at "
                                                     f"{run.controller.rate_hz:g} Hz")
     if warning is not None:
@@ -655,22 +688,27 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plots: bool,
-            n_rows: int | None = None, safety_dir: Path | None = None) -> dict[str, Any] | None:
+            n_rows: int | None = None, safety_dir: Path | None = None,
+            memory: Any = None) -> dict[str, Any] | None:
     """Metrics (and plots) of a recorded run, written to ``out``; ``record`` is the run's own
-    (run.json: ``wall_s``, ``stopped_by``, ``telemetry_rows``, the wall-clock figures), joined to the metrics."""
+    (run.json: ``wall_s``, ``stopped_by``, ``telemetry_rows``, the wall-clock figures), joined to the
+    metrics. ``memory``: the run's ``MemoryTelemetryWriter``, read instead of the file ``telemetry``."""
     from teleop import analysis, paper
     from teleop.service import WALL_CLOCK_METRICS
 
-    if not telemetry.exists():
+    if memory is None and not telemetry.exists():
         print(f"{telemetry.parent}: no {telemetry.name} to report on", file=sys.stderr)
         return None
     controller = loaded.run.controller
     heart = getattr(loaded.world, "heart", None)
     given = dict(axis=controller.axis, heart_frequency_rad_s=getattr(heart, "frequency_rad_s", None),
                  heart_amplitude_m=getattr(heart, "amplitude_m", None), wall_s=record.get("wall_s"))
-    # From the file in blocks, in memory that does not grow with the length of the run, and always
-    # so: `teleop report` then reproduces a run's metrics to the last digit, plots or not.
-    metrics: dict[str, Any] = analysis.metrics_of_file(telemetry, controller.force_scale, n_rows=n_rows, **given)
+    # In blocks, in memory that does not grow with the length of the run, and always so: `teleop
+    # report` then reproduces a run's metrics to the last digit, plots or not. The blocks of the
+    # telemetry kept in memory are the file's (teleop.telemetry.MemoryTelemetryWriter): the same metrics.
+    metrics: dict[str, Any] = (
+        analysis.metrics_of_file(telemetry, controller.force_scale, n_rows=n_rows, **given) if memory is None else
+        analysis.metrics_of_blocks(memory.columns, memory.blocks, controller.force_scale, n_rows=n_rows, **given))
     safety_path = (safety_dir or out) / "safety.json"
     if safety_path.exists():  # the supervisor's record of the run (teleop run writes it)
         metrics.update(_read_json(safety_path))
@@ -681,7 +719,7 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
     if plots:  # they draw the whole table
         from teleop import plots as plotting
 
-        table = analysis.load_telemetry(telemetry, n_rows=n_rows)
+        table = analysis.load_telemetry(telemetry, n_rows=n_rows) if memory is None else memory.table(n_rows)
 
         plotting.plot_positions(table, controller.force_scale, controller.axis, out / "positions.png")
         plotting.plot_forces(table, controller.force_scale, controller.axis, out / "forces.png")

@@ -340,10 +340,16 @@ class Service:
                 progress(result.cycles, cycles)
         return result
 
+    #: the writer to record into instead of ``telemetry.format``'s file, if set before ``run``
+    #: (``teleop.telemetry.MemoryTelemetryWriter``: a sweep's point, whose telemetry is not kept)
+    telemetry_sink: TelemetryWriter | None = None
+
     def _telemetry_writer(self, path: Path | None, faults: list[SafetyFault]) -> TelemetryWriter | None:
         telemetry = self.run_config.telemetry
         if path is None or not telemetry.enabled:
             return None
+        if self.telemetry_sink is not None:
+            return self.telemetry_sink
         if telemetry.format == "mcap":
             return McapTelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows,
                                        self.run_config.controller.force_scale, faults)

@@ -15,6 +15,11 @@ formatting overlaps the loop on the second core. Handing polars the open Python 
 call the file's ``write`` with the GIL held for each piece: the control loop waited for the GIL up
 to 4 ms at each block (a missed deadline on the wall clock) and lockstep ran a third slower. A
 crash loses at most the block being filled and the one being appended.
+
+A sweep's point keeps no telemetry, only its metrics (``teleop sweep`` without ``--keep-telemetry``):
+``MemoryTelemetryWriter`` keeps the blocks as they are, doubles, and hands them to the metrics
+(``teleop.analysis.metrics_of_blocks``) with no file, no formatting and no parse: CPU that a file
+costs beside the loop (on a second core, which the other workers of a sweep need).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import struct
 import subprocess
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +42,9 @@ import polars as pl
 
 
 class TelemetryWriter:
+    #: whether the blocks are written by a thread of their own (False: kept at once, by the loop's)
+    threaded = True
+
     def __init__(self, path: Path, columns: list[str], block_rows: int = 4096) -> None:
         self.path = Path(path)
         self.columns = list(columns)
@@ -52,8 +60,10 @@ class TelemetryWriter:
         self._error: BaseException | None = None
         self._closed = False
         self._open()
-        self._thread = threading.Thread(target=self._write_blocks, name="telemetry-writer", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if self.threaded:
+            self._thread = threading.Thread(target=self._write_blocks, name="telemetry-writer", daemon=True)
+            self._thread.start()
 
     def append(self, row: list[float] | tuple[float, ...]) -> None:
         """Record ``row``, one value per column (the values are copied: ``row`` may be reused)."""
@@ -77,7 +87,12 @@ class TelemetryWriter:
             del block[filled:]  # the rows of a partial block only
             self._buffer = bytearray(self._block_bytes)
             self._filled = 0
-            self._queue.put((filled // self._row_bytes, block))
+            rows = filled // self._row_bytes
+            if self._thread is None:
+                self._write_block(rows, block)
+                self.rows_written += rows
+            else:
+                self._queue.put((rows, block))
 
     def close(self) -> None:
         """Write everything still buffered and close the file. Safe to call twice."""
@@ -85,8 +100,9 @@ class TelemetryWriter:
             return
         self._closed = True
         self.flush()
-        self._queue.put(None)
-        self._thread.join()
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
         self._finish()
         if self._error is not None:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
@@ -127,6 +143,54 @@ class TelemetryWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class MemoryTelemetryWriter(TelemetryWriter):
+    """The telemetry kept in memory (8 bytes a value), as the blocks of doubles the loop fills, for
+    its metrics and nothing else: no file, no thread; ``path`` only names it. :meth:`blocks` gives
+    them as ``teleop.analysis.telemetry_blocks`` gives a file's: the same rows in the same blocks of
+    the same values (a CSV holds each double at full precision), so that
+    ``teleop.analysis.metrics_of_blocks`` of it are the metrics of the file, to the last bit."""
+
+    threaded = False
+
+    def __init__(self, path: Path, columns: list[str], block_rows: int = 4096) -> None:
+        self._blocks: list[np.ndarray] = []  # (rows, columns) each, in order
+        super().__init__(path, columns, block_rows)
+
+    def _open(self) -> None:
+        pass
+
+    def _write_block(self, rows: int, data: bytearray) -> None:
+        self._blocks.append(np.frombuffer(data, dtype=np.float64).reshape(rows, self._width))
+
+    def _finish(self) -> None:
+        pass
+
+    def blocks(self, columns: Sequence[str] | None = None, n_rows: int | None = None,
+               first_row: int = 0) -> Iterator[dict[str, np.ndarray]]:
+        """Rows ``first_row`` up to ``n_rows`` (None: all) of ``columns`` (None: all), in the blocks of
+        ``teleop.analysis.telemetry_blocks`` (``teleop.analysis.block_rows`` rows each)."""
+        from teleop.analysis import block_rows, row_blocks
+
+        wanted = [(name, i) for i, name in enumerate(self.columns) if columns is None or name in set(columns)]
+        stop = self.rows_written if n_rows is None else min(n_rows, self.rows_written)
+
+        def parts() -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+            at = 0
+            for block in self._blocks:
+                start, end = max(first_row - at, 0), min(stop - at, len(block))
+                if start < end:
+                    yield end - start, {name: block[start:end, i] for name, i in wanted}
+                at += len(block)
+
+        return row_blocks(parts(), block_rows(self._width))
+
+    def table(self, n_rows: int | None = None) -> dict[str, np.ndarray]:
+        """The whole table (its first ``n_rows`` rows), ``{column: float64 array}``, as
+        ``teleop.analysis.load_telemetry`` reads a file."""
+        whole = (np.concatenate(self._blocks) if self._blocks else np.empty((0, self._width)))[:n_rows]
+        return {name: np.ascontiguousarray(whole[:, i]) for i, name in enumerate(self.columns)}
 
 
 def _append_file(source: Path, target: io.BufferedWriter) -> None:

@@ -1,9 +1,11 @@
 """One point of a sweep, run in a worker as ``teleop run`` runs it (``teleop.cli.execute_run``).
 
 The worker gets the point's resolved configuration mapping, not a file: a worker on another machine
-needs none of the client's files. The run records its telemetry into a scratch directory, from
-which its metrics are computed exactly as ``teleop run`` computes them, then deleted (kept under
-``DIR/telemetry/`` with ``--keep-telemetry``): a sweep keeps one row per point, not gigabytes.
+needs none of the client's files. The run's record goes to a scratch directory, deleted after, and
+its telemetry is kept in memory (``teleop.telemetry.MemoryTelemetryWriter``), from which its
+metrics are computed as ``teleop run`` computes them from its file, to the last bit, without
+formatting a CSV and parsing it back: a sweep keeps one row per point, not gigabytes. With
+``--keep-telemetry`` the run's directory, telemetry file included, is kept under ``DIR/telemetry/``.
 """
 
 from __future__ import annotations
@@ -67,7 +69,8 @@ def run_point(raw: dict[str, Any], point_id: str, telemetry_dir: str | None) -> 
             if not scratch:
                 shutil.rmtree(out, ignore_errors=True)  # a rerun of a point stopped part way
             out.mkdir(parents=True, exist_ok=True)
-            outcome = execute_run(loaded, out, f"sweep point {point_id}", progress=False, plots=False)
+            outcome = execute_run(loaded, out, f"sweep point {point_id}", progress=False, plots=False,
+                                  keep_telemetry=not scratch)
         code, message = outcome.exit_code, outcome.message
         row.update(numeric_metrics(outcome.metrics or {}))
     except ConfigError as exc:  # refused at the run's start (a realtime option), not by the sweep's checks
