@@ -123,7 +123,8 @@ def test_refused_failed_and_safety_points_are_rows_and_a_rerun_runs_only_new_poi
         tmp_path: Path, scheduler: str) -> None:
     """rate 5000 Hz: the checks refuse it (no run); a NaN injected into the slave's sensor: the
     supervisor latches (safety); a duration (1e5 s) whose telemetry (about 1.5 TB) cannot fit on the
-    disk: valid, and the run fails before its first cycle (failed). The sweep goes on past each."""
+    disk (nor in memory, so a point records it to its file): valid, and the run fails before its
+    first cycle (failed). The sweep goes on past each."""
     nan_fault = [{"kind": "nan", "device": "slave_sensor", "at_s": 0.25}]
     spec = dict(grid={"controller.rate_hz": [5000, 10000], "faults": [[], nan_fault], "duration_s": [0.5, 1.0e5]})
     sweep = write_sweep(tmp_path / "s.yaml", **spec)
@@ -198,6 +199,35 @@ def _blas_threads() -> int:
     raise AssertionError(f"{library}: no openblas_get_num_threads")
 
 
+def _worker_settings() -> tuple:
+    import dask
+    import polars
+
+    return (os.environ.get("POLARS_MAX_THREADS"), os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            dask.config.get("distributed.worker.profile.enabled"), dask.config.get("distributed.admin.tick.interval"),
+            polars.thread_pool_size())
+
+
+def _point_and_its_new_modules(raw: dict, point_id: str) -> tuple[str, list[str]]:
+    from teleop.sweep.point import run_point
+
+    before = set(sys.modules)
+    row = run_point(raw, point_id, None)
+    return row["status"], sorted(set(sys.modules) - before)
+
+
+def test_a_workers_first_point_imports_nothing_the_warm_up_did_not(tmp_path: Path) -> None:
+    """engine.warm_up imports what a point imports (the transports, the checks, the report's table
+    included), so that no point pays a worker's first imports."""
+    from teleop.sweep.spec import load_sweep, plan_points
+
+    [point] = plan_points(load_sweep(write_sweep(tmp_path / "s.yaml", set={"duration_s": 0.05},
+                                                 grid={"controller.force_scale": [0.63]})))
+    with engine.Pool(max_workers=1) as pool:
+        status, new = pool.submit(_point_and_its_new_modules, point.raw, point.point_id).result()
+    assert status == "ok" and new == []
+
+
 def test_the_local_cluster_listens_on_loopback_with_one_blas_thread_per_worker(scheduler: str) -> None:
     """Every server this test session started listens on 127.0.0.1: the local cluster's, and the
     scheduler's and workers' of the fixture (the `dask` commands as the README gives them)."""
@@ -210,6 +240,8 @@ def test_the_local_cluster_listens_on_loopback_with_one_blas_thread_per_worker(s
             pool.client.run(lambda: os.environ.get("OMP_NUM_THREADS")).values()) == {"1"}
         assert set(pool.client.run(_blas_threads).values()) == {1}
         assert pool.client.nthreads() and set(pool.client.nthreads().values()) == {1}
+        # one polars thread, no profiler, slow ticks, no malloc trimming (engine.LOCAL_CLUSTER_CONFIG)
+        assert set(pool.client.run(_worker_settings).values()) == {("1", None, False, "1s", 1)}
         me = psutil.Process()
         listening = [c.laddr for p in [me, *me.children(recursive=True)] for c in p.net_connections(kind="inet")
                      if c.status == psutil.CONN_LISTEN]
