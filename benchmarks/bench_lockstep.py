@@ -131,11 +131,9 @@ def _masked_text_frame(payload: bytes) -> bytes:
 def subscribed_live(service: Service) -> Iterator[Any]:
     """The live view of ``service``'s run on 127.0.0.1, with one client subscribed (a process of
     its own: it shares no GIL with the loop); the client's count printed when the view closes."""
-    from teleop.live import LiveServer, live_every
+    from teleop.live import serve_run
 
-    run = service.run_config
-    server = LiveServer("127.0.0.1", 0, service.telemetry_columns(), run.controller.force_scale,
-                        live_every(run.controller.rate_hz, run.telemetry.decimation, run.telemetry.live_rate_hz))
+    server = serve_run("127.0.0.1", 0, service)
     reader = subprocess.Popen([sys.executable, __file__, "--client", server.url], stdout=subprocess.PIPE, text=True)
     try:
         assert reader.stdout is not None
@@ -146,7 +144,9 @@ def subscribed_live(service: Service) -> Iterator[Any]:
         server.close()
         out, _ = reader.communicate(timeout=60)
         published, dropped = server.publisher.published, server.publisher.dropped
-        print(f"    live: {published} rows published ({dropped} dropped), the client read {out.strip()}")
+        throttled = server.publisher.throttled
+        print(f"    live: {published} rows published ({dropped} dropped, {throttled} held back by the wall-clock "
+              f"rate bound), the client read {out.strip()}")
 
 
 def timed_run(loaded: Any, tmp: str, variant: str) -> tuple[Any, float]:

@@ -512,17 +512,15 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
 def _start_live(address: tuple[str, int, bool], service: Any) -> Any:
     """The live view's server (teleop.live), before the devices start, so that a viewer can connect
     and subscribe before the first cycle; its URL on stderr."""
-    from teleop.live import LiveServer, live_every
+    from teleop.live import serve_run
     from teleop.results import ResultsError
 
     host, port, exposed = address
-    run = service.run_config
     if exposed:
         print(f"warning: --live {host}:{port} serves the run's data to the network (every host that reaches "
               "this one can watch; it never takes commands)", file=sys.stderr)
     try:
-        live = LiveServer(host, port, service.telemetry_columns(), run.controller.force_scale,
-                          live_every(run.controller.rate_hz, run.telemetry.decimation, run.telemetry.live_rate_hz))
+        live = serve_run(host, port, service)
     except RuntimeError as exc:  # the SDK's error: the port is taken, the host is not this machine's
         raise ResultsError(f"--live {host}:{port}: cannot serve there: {exc}") from None
     print(f"live: {live.url} (Foxglove: Open connection; layout docs/foxglove/teleop_layout.json)",
@@ -539,7 +537,8 @@ def _stop_live(live: Any) -> dict[str, int]:
     except RuntimeError as exc:
         print(f"live view: {exc}", file=sys.stderr)
     publisher = live.publisher
-    return {"live_rows_published": publisher.published, "live_rows_dropped": publisher.dropped}
+    return {"live_rows_published": publisher.published, "live_rows_dropped": publisher.dropped,
+            "live_rows_throttled": publisher.throttled}
 
 
 def _out_option(args: argparse.Namespace) -> str:

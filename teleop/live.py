@@ -40,6 +40,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import IO, Any, BinaryIO
@@ -311,11 +312,23 @@ class LivePublisher:
     counts them). ``faults``: the supervisor's fault list, read by the sender thread (each new
     entry is sent for a Log message). ``poll_s``: how often the sender wakes: 50 times a second
     is more than a display redraws, and each wake takes the GIL from the loop.
+
+    ``max_rows_per_s``: at most this many rows per second of the wall clock (None: no bound), a
+    token bucket holding a tenth of a second's worth. On the wall clock it never binds (the kept
+    rows come at that rate, and the bucket absorbs the loop's jitter and catch-up); a lockstep run
+    at 11x real time would otherwise send 11 times the display rate, which no display shows and
+    which costs the machine a core's fifth (``throttled`` counts the rows it held back).
     """
 
-    def __init__(self, sink: IO[bytes], every: int = 1, queue_rows: int = 256, poll_s: float = 0.02) -> None:
+    def __init__(self, sink: IO[bytes], every: int = 1, queue_rows: int = 256, poll_s: float = 0.02,
+                 max_rows_per_s: float | None = None) -> None:
         self.every = max(1, int(every))
         self._sink = sink
+        self._rate = max_rows_per_s
+        self._burst = max(1.0, 0.1 * max_rows_per_s) if max_rows_per_s is not None else 0.0
+        self._tokens = self._burst
+        self._refilled_s = time.monotonic()
+        self.throttled = 0  # kept rows held back by max_rows_per_s
         self._queue: collections.deque[tuple[float, ...]] = collections.deque(maxlen=queue_rows)
         self._countdown = 1  # offer keeps the row when this reaches 0: the first row is kept
         self.queued = 0  # rows put in the deque
@@ -338,8 +351,21 @@ class LivePublisher:
         self._countdown -= 1
         if self._countdown <= 0:
             self._countdown = self.every
+            if self._rate is not None and not self._take_token():
+                self.throttled += 1
+                return
             self._queue.append(tuple(row))
             self.queued += 1
+
+    def _take_token(self) -> bool:
+        assert self._rate is not None
+        now = time.monotonic()
+        self._tokens = min(self._burst, self._tokens + (now - self._refilled_s) * self._rate)
+        self._refilled_s = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
 
     def _send_loop(self) -> None:
         try:
@@ -384,7 +410,7 @@ class LiveServer:
     """
 
     def __init__(self, host: str, port: int, columns: Sequence[str], force_scale: float, every: int,
-                 queue_rows: int = 256, start_timeout_s: float = 30.0) -> None:
+                 queue_rows: int = 256, start_timeout_s: float = 30.0, max_rows_per_s: float | None = None) -> None:
         self.host = host
         self._process = subprocess.Popen([sys.executable, "-m", "teleop.live", "serve", host, str(port)],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE)
@@ -393,7 +419,7 @@ class LiveServer:
             pipe_records.send(self._process.stdin, pipe_records.HEADER, pipe_records.header(list(columns), force_scale))
             self._process.stdin.flush()
             self.port = self._await_port(self._process.stdout, start_timeout_s)
-            self.publisher = LivePublisher(self._process.stdin, every, queue_rows)
+            self.publisher = LivePublisher(self._process.stdin, every, queue_rows, max_rows_per_s=max_rows_per_s)
         except BaseException:
             self._stop_process()
             raise
@@ -476,6 +502,17 @@ def serve(host: str, port: int, stream: BinaryIO, announce: IO[str]) -> int:
             log_block(channels, encoder, np.frombuffer(payload, dtype=np.float64))
     finally:
         server.stop()
+
+
+def serve_run(host: str, port: int, service: Any) -> LiveServer:
+    """The live view of a built ``teleop.service.Service``'s run: its telemetry's columns, its
+    force scale, and ``telemetry.live_rate_hz`` rows per second of run time (every Nth recorded
+    row) and at most as many per second of the wall clock."""
+    run = service.run_config
+    telemetry = run.telemetry
+    return LiveServer(host, port, service.telemetry_columns(), run.controller.force_scale,
+                      live_every(run.controller.rate_hz, telemetry.decimation, telemetry.live_rate_hz),
+                      max_rows_per_s=telemetry.live_rate_hz)
 
 
 def live_every(rate_hz: float, decimation: int, live_rate_hz: float) -> int:

@@ -162,7 +162,7 @@ def test_non_loopback_host_warns_and_a_refused_address_is_exit_2(
     asked: list[str] = []
 
     class Refusing:  # stands in for the server: this test binds nothing beyond 127.0.0.1
-        def __init__(self, host: str, *args: Any) -> None:
+        def __init__(self, host: str, *args: Any, **kwargs: Any) -> None:
             asked.append(host)
             raise RuntimeError("address not available")
 
@@ -200,6 +200,22 @@ def test_publisher_keeps_every_nth_and_drops_the_oldest() -> None:
     assert rows[:, 0].tolist() == [float(k) for k in range(3000 - 48, 3000, 3)]  # the newest 16 of every third row
     assert pipe_records.read_record(sink) == (None, None)
     assert offered_s < 5.0  # loose: 3000 offers that never block
+
+
+def test_faster_than_real_time_the_wall_clock_bounds_the_rows_sent() -> None:
+    """A lockstep run offers rows far faster than real time: at most ``max_rows_per_s`` a second
+    of the wall clock are kept (a tenth of a second's worth at once), the others counted."""
+    import io
+
+    publisher = live.LivePublisher(io.BytesIO(), every=2, queue_rows=10_000, poll_s=600.0, max_rows_per_s=100.0)
+    start = time.monotonic()
+    for k in range(20_000):
+        publisher.offer([float(k), k * 1e-4, 0.0])
+    elapsed_s = time.monotonic() - start
+    publisher.close()
+    assert publisher.queued + publisher.throttled == 10_000  # every second row, kept or held back
+    assert 10 <= publisher.queued <= 10 + 100 * elapsed_s + 1  # the bucket's tenth of a second, then 100/s
+    assert publisher.throttled > 0 and publisher.dropped == 0
 
 
 def test_a_taken_port_is_a_runtime_error_naming_the_sdk_reason() -> None:
@@ -345,6 +361,7 @@ def test_a_client_that_stops_reading_does_not_stop_the_run(live_run: Any) -> Non
     record = json.loads((out / "run.json").read_text())
     assert record["telemetry_rows"] == 2000 and record["stopped_by"] is None
     assert record["live_rows_published"] + record["live_rows_dropped"] == 2000  # every row offered, none waited
+    assert record["live_rows_throttled"] == 0  # on the wall clock the rate bound never binds
     assert record["wall_s"] < 2.0 * 10  # loose: a blocked loop would never have ended
     assert np.isfinite(record["missed_deadlines"])
 
