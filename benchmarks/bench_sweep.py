@@ -10,7 +10,9 @@ worker: ``engine.warm_up``). Printed: points per minute of each, the 2-worker sp
 target: >= 1.8x), the cluster's start-up and shut-down (those of the sweep's own cluster, timed as
 it runs), and the engine's overhead per point: the 1-worker sweep's time, start-up and shut-down
 excluded, against the in-process one's (the target: <= 5 %), with and without the validation of
-every point the sweep makes first (timed in this process once warm, as the sweep's is). The load
+every point the sweep makes first (timed in this process once warm, as the sweep's is). Then the
+machine's own speed-up, a fixed pure-Python loop in two processes at once against one: the
+ceiling of the sweep's (a VM's second CPU may be shared with other guests). The load
 average before and after is printed too: on a machine that runs something else the figures say
 little. No assertion: the figures depend on the machine, and on what else it runs.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -95,6 +98,22 @@ def on_cluster(sweep: Path, out: Path, workers: int) -> tuple[float, PoolTimes]:
     return total, pool_times
 
 
+#: a fixed piece of pure-Python work, for the machine's own scaling from one process to two
+_SPIN = "import time\nt = time.perf_counter()\nx = 0\nfor i in range(20_000_000):\n    x += i * i\nprint(time.perf_counter() - t)"
+
+
+def machine_speed_up() -> float:
+    """What this machine gives two CPU-bound processes at once against one: the ceiling of any
+    two-worker speed-up here (a 2-vCPU VM whose second CPU is shared gives less than 2x)."""
+    def spin(copies: int) -> float:
+        start = time.perf_counter()
+        processes = [subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.DEVNULL) for _ in range(copies)]
+        for process in processes:
+            process.wait(timeout=300)
+        return time.perf_counter() - start
+    return 2 * spin(1) / spin(2)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=16)
@@ -109,6 +128,7 @@ def main() -> None:
         plan_points(load_sweep(sweep))
         planning = time.perf_counter() - start  # a sweep validates every point first: part of its time
         runs = {n: on_cluster(sweep, directory / f"out{n}", n) for n in (1, 2)}
+        ceiling = machine_speed_up()
     load_after = os.getloadavg()
     n = args.points
     total = {workers: run[0] for workers, run in runs.items()}
@@ -121,7 +141,8 @@ def main() -> None:
               f"{60 * n / elapsed:6.1f} points/min ({60 * n / work[workers]:6.1f} without the cluster's "
               f"{pool_times.start_s:.1f} s start-up and {pool_times.close_s:.1f} s shut-down)")
     print(f"  speed-up, 2 workers over 1: {total[1] / total[2]:.2f}x "
-          f"({work[1] / work[2]:.2f}x without start-up and shut-down; target >= 1.8x)")
+          f"({work[1] / work[2]:.2f}x without start-up and shut-down; target >= 1.8x); the machine's own, "
+          f"two CPU-bound processes against one: {ceiling:.2f}x")
     for label, extra in (("", 0.0), (", and the validation of every point before the sweep", planning)):
         overhead = (work[1] - extra - sequential) / n
         print(f"  engine overhead per point (1 worker, against in-process; start-up, shut-down{label} excluded): "
