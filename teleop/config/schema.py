@@ -189,7 +189,8 @@ class TelemetryConfig(Strict):
                            "JSON messages, zstd chunks: Foxglove, PlotJuggler and the ROS 2 tools open it)")
     live_rate_hz: float = Field(200.0, gt=0.0, le=10000.0,
                                 description="messages per second per channel of `teleop run --live` (every Nth "
-                                            "cycle: decimated, not averaged)")
+                                            "cycle: decimated, not averaged), per second of run time and at "
+                                            "most as many per second of the wall clock (a lockstep run)")
 
 
 class RealtimeConfig(Strict):
