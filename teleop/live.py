@@ -239,14 +239,33 @@ def _selection(group: Group, force_scale: float) -> list[Any]:
     return selection
 
 
-def log_block(channels: Sequence[Any], encoder: BlockEncoder, block: np.ndarray) -> None:
-    """A block's messages to the channels (``encoder.groups`` order), row after row, every
-    channel's message of a row together: in log-time order."""
-    times, payloads = encoder.encode(block)
-    logs = [channel.log for channel in channels]
-    for i, at in enumerate(times):
-        for log, messages in zip(logs, payloads):
-            log(messages[i], at)
+class RecordPublisher:
+    """The channels of the telemetry a header (``teleop.pipe_records``) describes, in a foxglove
+    context, and each later record logged to them: the live view's server and the MCAP recorder
+    publish alike. ``columns`` and ``force_scale``: the header's."""
+
+    def __init__(self, header: bytes, context: Any) -> None:
+        import foxglove
+
+        spec = json.loads(header)
+        self.columns: list[str] = list(spec["columns"])
+        self.force_scale = float(spec["force_scale"])
+        self.encoder = BlockEncoder(self.columns, self.force_scale)
+        self._logs = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base.log
+                      for g in self.encoder.groups]
+        self._fault_log = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base.log
+
+    def publish(self, kind: bytes, payload: bytes) -> None:
+        """A ``ROWS`` record's messages, row after row (every channel's message of a row together:
+        in log-time order), or a ``FAULT`` record's Log message."""
+        if kind == pipe_records.FAULT:
+            fault = json.loads(payload)
+            self._fault_log(fault["log"].encode(), fault["time_ns"])
+            return
+        times, payloads = self.encoder.encode(np.frombuffer(payload, dtype=np.float64))
+        for i, at in enumerate(times):
+            for log, messages in zip(self._logs, payloads):
+                log(messages[i], at)
 
 
 def safety_state_name(code: float) -> str:
@@ -260,10 +279,12 @@ def fault_record(fault: Any) -> bytes:
     return json.dumps({"time_ns": time_ns(fault.time_s), "log": fault_log(fault).decode()}).encode()
 
 
-def log_fault(log_channel: Any, record: bytes) -> None:
-    """A fault's ``F`` record (:func:`fault_record`) to the fault log's channel."""
-    fault = json.loads(record)
-    log_channel.log(fault["log"].encode(), fault["time_ns"])
+def send_new_faults(pipe: IO[bytes], faults: Sequence[Any], sent: int) -> int:
+    """The entries of ``faults`` after the first ``sent`` as ``FAULT`` records to ``pipe``; how many
+    are sent in all."""
+    for fault in faults[sent:]:
+        pipe_records.send(pipe, pipe_records.FAULT, fault_record(fault))
+    return len(faults)
 
 
 def fault_log(fault: Any) -> bytes:
@@ -384,10 +405,7 @@ class LivePublisher:
             # one write of raw doubles: the pipe's write releases the GIL, the encoding is the server's
             pipe_records.send(self._sink, pipe_records.ROWS, np.asarray(rows, dtype=np.float64).tobytes())
             self.published += len(rows)
-        faults = self.faults
-        while self._faults_sent < len(faults):
-            pipe_records.send(self._sink, pipe_records.FAULT, fault_record(faults[self._faults_sent]))
-            self._faults_sent += 1
+        self._faults_sent = send_new_faults(self._sink, self.faults, self._faults_sent)
         self._sink.flush()
 
     def close(self) -> None:
@@ -478,11 +496,8 @@ def serve(host: str, port: int, stream: BinaryIO, announce: IO[str]) -> int:
     if kind != pipe_records.HEADER or header is None:
         print("error the live view's server got no header", file=announce, flush=True)
         return 2
-    spec = json.loads(header)
-    encoder = BlockEncoder(spec["columns"], float(spec["force_scale"]))
     context = foxglove.Context()  # this run's channels only, not the SDK's global ones
-    channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base for g in encoder.groups]
-    log_channel = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base
+    publisher = RecordPublisher(header, context)
     try:
         # no capability: a client may not publish, call a service or set a parameter
         server = foxglove.start_server(name="teleop", host=host, port=port, context=context,
@@ -496,10 +511,7 @@ def serve(host: str, port: int, stream: BinaryIO, announce: IO[str]) -> int:
             kind, payload = pipe_records.read_record(stream)
             if kind is None or payload is None:
                 return 0
-            if kind == pipe_records.FAULT:
-                log_fault(log_channel, payload)
-                continue
-            log_block(channels, encoder, np.frombuffer(payload, dtype=np.float64))
+            publisher.publish(kind, payload)
     finally:
         server.stop()
 

@@ -32,17 +32,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from teleop.live import (
-    FAULT_TOPIC,
-    KEY_COLUMNS,
-    LOG_SCHEMA,
-    BlockEncoder,
-    Group,
-    channel_groups,
-    log_block,
-    log_fault,
-)
-from teleop.pipe_records import FAULT, HEADER, read_record
+from teleop.live import KEY_COLUMNS, Group, RecordPublisher, channel_groups
+from teleop.pipe_records import HEADER, read_record
 
 #: the metadata record that keeps the column order
 METADATA_NAME = "teleop"
@@ -62,18 +53,15 @@ def record(path: str, stream: BinaryIO) -> int:
     if kind != HEADER or header is None:
         print(f"{path}: the recorder got no header", file=sys.stderr)
         return 1
-    spec = json.loads(header)
-    columns: list[str] = spec["columns"]
-    force_scale = float(spec["force_scale"])
-    encoder = BlockEncoder(columns, force_scale)
     context = foxglove.Context()
     # zstd level 1 in this thread: a third less CPU than the default level for 5 % more bytes
     options = MCAPWriteOptions(compression=MCAPCompression.Zstd, profile="", compression_threads=0, compression_level=1)
     writer = foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options)
     try:
-        writer.write_metadata(METADATA_NAME, {"columns": json.dumps(columns), "force_scale": repr(force_scale)})
-        channels = [foxglove.Channel(g.topic, schema=g.json_schema(), context=context).base for g in encoder.groups]
-        log_channel = foxglove.Channel(FAULT_TOPIC, schema=LOG_SCHEMA, context=context).base
+        spec = json.loads(header)  # the metadata first: a reader maps the channels by it
+        writer.write_metadata(METADATA_NAME, {"columns": json.dumps(spec["columns"]),
+                                              "force_scale": repr(float(spec["force_scale"]))})
+        publisher = RecordPublisher(header, context)
         while True:
             kind, payload = read_record(stream)
             if kind is None:
@@ -81,10 +69,7 @@ def record(path: str, stream: BinaryIO) -> int:
             if payload is None:
                 print(f"{path}: the recorder's input ended inside a record: its rows are lost", file=sys.stderr)
                 return 1
-            if kind == FAULT:
-                log_fault(log_channel, payload)
-                continue
-            log_block(channels, encoder, np.frombuffer(payload, dtype=np.float64))
+            publisher.publish(kind, payload)
     finally:
         writer.close()
 

@@ -241,11 +241,9 @@ class McapTelemetryWriter(TelemetryWriter):
         self._pipe.flush()
 
     def _send_faults(self) -> None:
-        from teleop.live import fault_record
+        from teleop.live import send_new_faults
 
-        while self._faults_sent < len(self.faults):
-            pipe_records.send(self._pipe, pipe_records.FAULT, fault_record(self.faults[self._faults_sent]))
-            self._faults_sent += 1
+        self._faults_sent = send_new_faults(self._pipe, self.faults, self._faults_sent)
 
     def _finish(self) -> None:
         try:
