@@ -1,7 +1,7 @@
 """Wall-clock mode: how well the loop keeps its deadlines, and where the time of its slow cycles went.
 
     python benchmarks/bench_wallclock.py [CONFIG] [--duration S] [--no-telemetry] [--slowest N]
-                                         [--live] [--set PATH=VALUE ...]
+                                         [--live] [--rig] [--set PATH=VALUE ...]
 
 Runs CONFIG with ``clock: wall`` (cycles paced on time.perf_counter deadlines at the configured
 rate), with its telemetry written to a temporary directory (as ``teleop run`` does) unless
@@ -19,6 +19,11 @@ rate), with its telemetry written to a temporary directory (as ``teleop run`` do
   start after a slow cycle is the loop's own; one after a short cycle and a long ``wait`` is the
   sleep's (or the machine's, if the bare loop stalls as long).
 
+``--rig``: the configuration's simulated side runs in a process of its own, ``teleop rig CONFIG``
+(started here, on the same ``--set`` overrides, and stopped by its pid), which this run drives over
+its remote buses, as ``teleop run`` would: for ``configs/rig_mva.yaml``. The rig's own summary
+(frames exchanged, periods it stepped late) is printed after the run.
+
 ``--live``: with the live view served on 127.0.0.1 to one subscribed client that reads every
 message (a process of its own, ``bench_lockstep.py --client``): run it with and without to compare
 the missed deadlines. ``--set telemetry.format=mcap``: the telemetry as an MCAP recording.
@@ -34,6 +39,9 @@ import gc
 import os
 import platform
 import resource
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -90,6 +98,32 @@ def describe_cycle(k: int, parts_s: np.ndarray, lateness_s: float, period_s: flo
     return f"  cycle {k:6d}: work {1e3 * work:6.2f} ms, started {lateness_s / period_s:5.2f} periods late; ms: {detail}"
 
 
+def start_rig(config: str, overrides: list[str]) -> subprocess.Popen[str]:
+    """``teleop rig CONFIG`` in a process of its own, once it listens (stopped by pid if it does not)."""
+    rig = subprocess.Popen([sys.executable, "-m", "teleop.cli", "rig", config, "--wait-for-host", "120",
+                            *[arg for o in overrides for arg in ("--set", o)]],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert rig.stdout is not None
+    lines = []
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and (line := rig.stdout.readline()):
+        lines.append(line.rstrip())
+        if "waiting for the host" in line:
+            return rig
+    rig.kill()
+    raise SystemExit(f"teleop rig did not come up: {' / '.join(lines)}")
+
+
+def finish_rig(rig: subprocess.Popen[str]) -> str:
+    """The rig's summary line, once it has seen the host go (SIGTERM by its pid after 30 s)."""
+    try:
+        out, _ = rig.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.kill(rig.pid, signal.SIGTERM)
+        out, _ = rig.communicate(timeout=10)
+    return next((line for line in out.splitlines() if line.startswith("teleop rig: stopped")), f"rig: {out.strip()}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("config", nargs="?", default="configs/vcan_mva.yaml")
@@ -98,6 +132,7 @@ def main() -> None:
     parser.add_argument("--slowest", type=int, default=20)
     parser.add_argument("--progress", action="store_true", help="with teleop run's progress bar (on stderr)")
     parser.add_argument("--live", action="store_true", help="with the live view and one subscribed client")
+    parser.add_argument("--rig", action="store_true", help="drive `teleop rig CONFIG` in a process of its own")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
     loaded = load_config(args.config, [*args.overrides, "clock=wall", f"duration_s={args.duration}"])
@@ -110,6 +145,7 @@ def main() -> None:
     gc.callbacks.append(lambda phase, info: collections.append(time.perf_counter()) if phase == "start" else None)
     service = Service(loaded)
     service.profile = [0.0] * (MARKS * cycles)
+    rig = start_rig(args.config, args.overrides) if args.rig else None
     with tempfile.TemporaryDirectory() as tmp, service, (
             subscribed_live(service) if args.live else contextlib.nullcontext()) as publisher:
         switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw
@@ -120,9 +156,12 @@ def main() -> None:
             progress.close()
         switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - switches
     gc.callbacks.clear()
+    rig_summary = finish_rig(rig) if rig is not None else None
     marks = np.array(service.profile[:MARKS * result.cycles]).reshape(result.cycles, MARKS)
     in_loop = sum(1 for t in collections if marks[0, 0] <= t <= marks[-1, -2])
     after, load_after = machine_stalls(period, BARE_LOOP_S), os.getloadavg()
+    if rig_summary is not None:
+        print(rig_summary)
     print(stalls_line("before", before, period, load_before))
     print(stalls_line("after", after, period, load_after))
     m = result.wall_clock_metrics(period)

@@ -84,6 +84,16 @@ def _live_address(text: str) -> tuple[str, int, bool]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number of seconds above 0")
+    return value
+
+
 def _positive_int(text: str) -> int:
     return _whole_number(text, 1, 2**31 - 1, "at least 1")
 
@@ -193,6 +203,20 @@ def _parser() -> argparse.ArgumentParser:
                         "free one); the ws:// URL is printed on stderr")
     _backend_option(p)
     p.set_defaults(handler=cmd_run)
+
+    p = sub.add_parser("rig", help="run the simulated side of a configuration in this process, for a host on its "
+                                   "remote buses", description=(
+        "Run the simulated side of a configuration (its world, and each bus device's simulated: device behind its "
+        "firmware node) in this process on the wall clock, serving every bus with interface: remote at its "
+        "channel's address (loopback unless configured otherwise, with mutual TLS), for `teleop run CONFIG` in "
+        "another process. Ends on SIGINT or SIGTERM, or when the host has gone, and says how many frames it "
+        "exchanged."))
+    _config_argument(p)
+    p.add_argument("--host-timeout", type=_positive_seconds, default=2.0, metavar="S",
+                   help="end when no frame has come from the host for S seconds, once it has started (default 2)")
+    p.add_argument("--wait-for-host", type=_positive_seconds, default=None, metavar="S",
+                   help="end if no host has come within S seconds (default: wait until stopped)")
+    p.set_defaults(handler=cmd_rig)
 
     p = sub.add_parser("report", help="recompute the metrics and plots of a recorded run",
                        description="Recompute the metrics and plots of a recorded run, in place, or into --out. "
@@ -358,6 +382,17 @@ def cmd_probe(args: argparse.Namespace) -> int:
     if not args.json:
         print(format_table(args.device, readings))
     return EXIT_OK
+
+
+def cmd_rig(args: argparse.Namespace) -> int:
+    from teleop.rig import run_rig
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
+    result = run_rig(args.config, args.overrides, host_timeout_s=args.host_timeout,
+                     wait_for_host_s=args.wait_for_host, say=say)
+    return EXIT_SIGNAL.get(result.stopped_by, EXIT_OK)
 
 
 def cmd_dbc(args: argparse.Namespace) -> int:

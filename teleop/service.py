@@ -123,7 +123,20 @@ class Service:
         except _CONSTRUCTOR_ERRORS as exc:
             raise ConfigError([ConfigIssue(self._building, str(exc))], self.source) from None
 
-    def _build(self, open_buses: bool) -> None:
+    def build_simulated_side(self) -> None:
+        """Build only what a rig runs (``teleop rig``): the world and the firmware behind the buses.
+
+        No host device, no controller: the host is another process. The ports the transports open
+        for the host's devices are closed again at once, so that nothing queues frames nobody reads.
+        """
+        try:
+            self._build(open_buses=False, simulated_side_only=True)
+        except ConfigError:
+            raise
+        except _CONSTRUCTOR_ERRORS as exc:
+            raise ConfigError([ConfigIssue(self._building, str(exc))], self.source) from None
+
+    def _build(self, open_buses: bool, simulated_side_only: bool = False) -> None:
         run, loaded = self.run_config, self.loaded
         resources: dict[str, Any] = {"seed": run.seed, "faults": self._faults_by_device()}
         network = loaded.network
@@ -150,6 +163,13 @@ class Service:
                                    for name in transport.devices(network)})
         firmwares = [t.firmware for t in self.transports if t.firmware is not None]
         self.firmware = firmwares[0] if len(firmwares) == 1 else FirmwareGroup(firmwares) if firmwares else None
+        if simulated_side_only:
+            for transport in self.transports:
+                transport.close()
+            if self.world is not None:
+                self._building = "world"
+                self.world.configure()
+            return
         for name, section in run.devices.items():
             self._building = f"devices.{name}"
             self.devices[name] = create_device(section.backend, name, device_configs[name], resources)
@@ -308,7 +328,8 @@ class Service:
             # The loop wakes from each cycle's sleep needing the GIL: if another thread (the telemetry
             # writer) holds it, CPython makes the loop wait a whole switch interval (5 ms by default)
             # before it asks for it back. A short one bounds that wait well within a period.
-            sys.setswitchinterval(_WALL_SWITCH_INTERVAL_S)
+            sys.setswitchinterval(WALL_SWITCH_INTERVAL_S)
+            self._read_once_before_the_loop()
         start = time.perf_counter()
         try:
             loop.run(cycles, period, run.clock == "wall", progress)
@@ -343,6 +364,28 @@ class Service:
     #: the writer to record into instead of ``telemetry.format``'s file, if set before ``run``
     #: (``teleop.telemetry.MemoryTelemetryWriter``: a sweep's point, whose telemetry is not kept)
     telemetry_sink: TelemetryWriter | None = None
+
+    def _read_once_before_the_loop(self) -> None:
+        """Wall clock: one SYNC, and every device read once, just before the first cycle.
+
+        A node answers only a SYNC, so what the devices hold from start-up (the tare, activation) is
+        older than the supervisor's staleness limit by the time the loop starts; if the first cycle's
+        own answers then come after its wait (a rig in another process, a busy bus), its data would
+        be stale and the supervisor would latch at cycle 0. Read this way, they are at most the
+        start-up's few milliseconds old. As ros2_control reads its hardware before the first update.
+        """
+        cycle_start = self._cycle_start()
+        if cycle_start is None:
+            return
+        cycle_start()
+        if self.firmware is not None:
+            self.firmware.poll()
+        self.master.read_state()
+        self.slave.read_state()
+        self.master_sensor.read_wrench()
+        self.slave_sensor.read_wrench()
+        if self.heart_tracker is not None:
+            self.heart_tracker.read_position()
 
     def _telemetry_writer(self, path: Path | None, faults: list[SafetyFault]) -> TelemetryWriter | None:
         telemetry = self.run_config.telemetry
@@ -406,7 +449,7 @@ _CONSTRUCTOR_ERRORS = (ValueError, TypeError, ArithmeticError, DeviceError)
 
 
 #: the GIL's switch interval during a wall-clock run (see Service.run)
-_WALL_SWITCH_INTERVAL_S = 100e-6
+WALL_SWITCH_INTERVAL_S = 100e-6
 
 
 def _let_python_run() -> None:

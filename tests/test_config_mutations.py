@@ -79,8 +79,9 @@ def test_a_damaged_config_is_refused_or_runs_never_a_traceback(tmp_path_factory,
         config.write_bytes(content)
     else:
         config.write_text(yaml.safe_dump(content, sort_keys=False))
-    # the hardware example opens real buses when run: run its simulated devices instead
-    backend = ["--backend", "sim"] if "hardware" in name.name else []
+    # the hardware examples open real buses when run, the rig's config a rig's address: run their
+    # simulated devices instead
+    backend = ["--backend", "sim"] if "hardware" in name.name or name.name.startswith("rig_") else []
     code = main(["validate", str(config), *backend])
     err = capsys.readouterr().err
     assert code in (0, 2), (what, code, err)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import queue
+import socket
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -39,6 +40,7 @@ from can.interfaces.virtual import VirtualBus
 from pydantic import BaseModel, Field, model_validator
 
 from drivers.can.catalog import Layout
+from drivers.can.remote import REMOTE_INTERFACE, TlsFiles, check_remote, client_ssl_context
 from drivers.config import STRICT_CONFIG
 from drivers.histogram import Histogram
 
@@ -65,6 +67,7 @@ class BusConfig(BaseModel):
     layout: Layout | None = Field(None, description="frame layout: classic or fd; default fd on an FD bus, else classic")
     record: str | None = Field(None, description="record raw traffic to this .blf, .asc or .log file")
     options: dict[str, Any] = Field(default_factory=dict, description="further keyword arguments for can.Bus")
+    tls: TlsFiles | None = Field(None, description="interface remote over wss://: mutual TLS (drivers.can.remote)")
 
     @model_validator(mode="after")
     def _consistent(self) -> BusConfig:
@@ -76,9 +79,15 @@ class BusConfig(BaseModel):
             raise ValueError("layout fd needs an FD bus (fd: true)")
         if self.record is not None and Path(self.record).suffix.lower() not in RECORD_SUFFIXES:
             raise ValueError(f"record: {self.record!r} must end in one of {RECORD_SUFFIXES}")
-        reserved = {"interface", "channel", "bitrate", "fd", "data_bitrate"} & set(self.options)
+        reserved = {"interface", "channel", "bitrate", "fd", "data_bitrate", "ssl_context"} & set(self.options)
         if reserved:
             raise ValueError(f"options must not repeat the bus keys {sorted(reserved)}")
+        if self.interface == REMOTE_INTERFACE:
+            rule = check_remote(self.channel, self.tls)
+            if rule is not None:
+                raise ValueError(f"channel: {rule}")
+        elif self.tls is not None:
+            raise ValueError(f"tls: is for interface: {REMOTE_INTERFACE} (a bus across processes), not {self.interface}")
         return self
 
     @property
@@ -228,9 +237,19 @@ class BusOpenError(OSError):
 
 
 def open_bus(config: BusConfig) -> can.BusABC:
-    """``can.Bus(interface=..., channel=..., bitrate=..., fd=..., data_bitrate=..., **options)``."""
+    """``can.Bus(interface=..., channel=..., bitrate=..., fd=..., data_bitrate=..., **options)`` (a
+    remote bus over wss:// also gets the ``ssl_context`` of its ``tls:`` files)."""
     try:
-        return can.Bus(**config.bus_kwargs())
+        kwargs = config.bus_kwargs()
+        if config.tls is not None:
+            kwargs["ssl_context"] = client_ssl_context(config.tls)
+        bus = can.Bus(**kwargs)
+        remote_socket = getattr(bus, "socket", None) if config.interface == REMOTE_INTERFACE else None
+        if isinstance(remote_socket, socket.socket):
+            # python-can-remote's client leaves Nagle's algorithm on: a SYNC sent right after the
+            # last cycle's commands would wait for their acknowledgement (its server turns it off)
+            remote_socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return bus
     except (OSError, can.CanError, ValueError) as exc:
         raise BusOpenError(f"cannot open {config.interface} channel {config.channel!r}: {exc}") from exc
 
@@ -268,6 +287,8 @@ class CanPort:
         self._handlers: dict[int, tuple[tuple[str, Handler, bool], ...]] = {}
         self._recorders: list[can.Listener] = []
         self._closed = False
+        #: why the interface stopped receiving (a remote bus whose other process went away), or None
+        self.failure: str | None = None
         #: python-can's virtual bus, sent to and drained directly (module docstring), else None
         self._virtual = VirtualPath.of(bus)
         if config.record:
@@ -310,7 +331,13 @@ class CanPort:
         if self._virtual is not None:
             self._virtual.send(message)
         else:
-            self.bus.send(message)
+            if self.failure is not None:
+                raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}")
+            try:
+                self.bus.send(message)
+            except OSError as exc:  # a remote bus's socket: the other process is gone
+                self._fail(exc)
+                raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}") from exc
         self.sent += 1
         if self._recorders:
             message.timestamp = time.time()
@@ -344,11 +371,31 @@ class CanPort:
                 count += len(batch)
             if batch is not None:
                 return count
-        recv = self.bus.recv
-        while (message := recv(0.0)) is not None:
+        while (message := self._receive(0.0)) is not None:
             self._dispatch(message)
             count += 1
         return count
+
+    def _receive(self, timeout_s: float) -> can.Message | None:
+        """``bus.recv``; an interface that raises has failed (``_fail``) and gives None from then on.
+
+        Any exception counts: interface plugins raise their own types (python-can-remote a plain
+        ``WebsocketClosed`` when the rig goes away), and the handlers run outside this call, so
+        their errors are not mistaken for the interface's.
+        """
+        if self.failure is not None:
+            return None
+        try:
+            return self.bus.recv(timeout_s)  # type: ignore[no-any-return]
+        except Exception as exc:  # noqa: BLE001 - see the docstring
+            self._fail(exc)
+            return None
+
+    def _fail(self, exc: BaseException) -> None:
+        """The interface failed (a remote bus's process went away): nothing more is received, and
+        every send is refused, so the SYNC master counts errors and the supervisor reacts."""
+        if self.failure is None:
+            self.failure = f"{type(exc).__name__}: {exc}"
 
     def wait(self, timeout_s: float, until: Callable[[], bool]) -> bool:
         """Dispatch frames as they arrive until ``until()`` holds or ``timeout_s`` passed; returns ``until()``."""
@@ -357,7 +404,7 @@ class CanPort:
             return True
         deadline = time.monotonic() + timeout_s
         while (remaining := deadline - time.monotonic()) > 0.0:
-            message = self.bus.recv(remaining)
+            message = self._receive(remaining)
             if message is None:
                 break
             self._dispatch(message)
@@ -398,7 +445,14 @@ class CanPort:
             return
         self._closed = True
         self.stop_recording()
-        self.bus.shutdown()
+        try:
+            self.bus.shutdown()
+        except OSError:
+            if self.failure is None:
+                raise
+            # a remote bus whose other process has gone cannot say goodbye to it: mark it shut down
+            # (python-can's own bookkeeping), so that it does not try again when it is collected
+            can.BusABC.shutdown(self.bus)
 
     def __enter__(self) -> CanPort:
         return self

@@ -107,6 +107,24 @@ def check_transports(network: Network, transports: list[type[Transport]]) -> lis
     return issues
 
 
+def check_clock(run: RunConfig, network: Network, transports: list[type[Transport]]) -> list[ConfigIssue]:
+    """``clock: lockstep`` steps a simulated world as fast as the machine allows: a device that is
+    answered by hardware or by another process (a rig) runs on its own clock and cannot follow it."""
+    if run.clock != "lockstep":
+        return []
+    issues = []
+    for name, config in network.devices.items():
+        transport = next((t for t in transports if t.carries(config)), None)
+        if transport is not None and not transport.runs_simulated(network, name):
+            bus = getattr(config, "bus", None)
+            where = f"bus {bus!r}" if isinstance(bus, str) else transport.name
+            issues.append(ConfigIssue("clock", f"lockstep needs every device simulated in this process; {name} is "
+                                               f"answered over {where} by hardware or another process on its own "
+                                               "clock: use clock: wall"))
+            break
+    return issues
+
+
 def transport_loads(network: Network, transports: list[type[Transport]]) -> dict[str, BusLoad]:
     loads: dict[str, BusLoad] = {}
     for transport in transports:

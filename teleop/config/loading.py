@@ -127,6 +127,7 @@ def load_config(source: str | Path | dict[str, Any], overrides: list[str] | None
     issues += checks.check_roles(run)
     network, transports = network_of(run, devices, simulated), used_transports(devices)
     issues += checks.check_transports(network, transports)
+    issues += checks.check_clock(run, network, transports)
     issues += checks.check_faults(run, network, transports)
     issues += checks.check_timing(run, world)
     loads: dict[str, BusLoad] = {}

@@ -1,0 +1,328 @@
+"""``teleop rig``: the simulated side of a configuration in its own process, driven by a host over
+python-can-remote exactly as hardware would be (issue 15).
+
+Every process here listens on 127.0.0.1, is bounded in time and is stopped by its process id.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers.can.bus import BusConfig, CanPort
+from drivers.can.master import CanMaster
+from drivers.can.remote import TlsFiles, check_remote, parse_remote_channel
+
+ROOT = Path(__file__).resolve().parents[1]
+RIG_CONFIG = str(ROOT / "configs" / "rig_mva.yaml")
+TELEOP = [sys.executable, "-m", "teleop.cli"]
+#: no rig or host here may run longer than this
+BOUND_S = 120.0
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def channel_set(port: int) -> list[str]:
+    return ["--set", f"buses.can0.channel=ws://127.0.0.1:{port}/"]
+
+
+def _stop(process: subprocess.Popen[str]) -> None:
+    """By its pid: SIGTERM, then SIGKILL if it does not end."""
+    if process.poll() is None:
+        os.kill(process.pid, signal.SIGTERM)
+        try:
+            process.wait(10)
+        except subprocess.TimeoutExpired:
+            os.kill(process.pid, signal.SIGKILL)
+            process.wait(10)
+
+
+class Rig:
+    """A ``teleop rig`` process and the lines it printed."""
+
+    def __init__(self, port: int, *extra: str) -> None:
+        self.process = subprocess.Popen(
+            [*TELEOP, "rig", RIG_CONFIG, *channel_set(port), "--wait-for-host", "60", *extra],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+
+    def wait_for(self, text: str, timeout_s: float = 60.0) -> str:
+        """The first line (printed from now on, or already) that contains ``text``; fails after ``timeout_s``."""
+        for line in self.lines:
+            if text in line:
+                return line
+        deadline = time.monotonic() + timeout_s
+        assert self.process.stdout is not None
+        while time.monotonic() < deadline:
+            line = self.process.stdout.readline()
+            if not line:
+                break  # the rig ended
+            self.lines.append(line.rstrip("\n"))
+            if text in line:
+                return line
+        pytest.fail(f"the rig did not print {text!r} within {timeout_s} s; it printed: {self.lines}")
+
+    def finish(self, timeout_s: float) -> int:
+        """Its exit status, once it has ended by itself within ``timeout_s`` (its output read to the end)."""
+        out, _ = self.process.communicate(timeout=timeout_s)
+        self.lines += out.splitlines()
+        return self.process.returncode
+
+
+@contextmanager
+def rig_process(*extra: str) -> Iterator[tuple[Rig, int]]:
+    port = free_port()
+    rig = Rig(port, *extra)
+    try:
+        rig.wait_for("waiting for the host")
+        yield rig, port
+    finally:
+        _stop(rig.process)
+
+
+def host(port: int, out: Path, *overrides: str) -> subprocess.Popen[str]:
+    command = [*TELEOP, "run", RIG_CONFIG, *channel_set(port), "--out", str(out), "--no-plots", "--no-progress",
+               *[arg for o in overrides for arg in ("--set", o)]]
+    return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finished(process: subprocess.Popen[str], timeout_s: float = BOUND_S) -> tuple[int, str]:
+    try:
+        out, _ = process.communicate(timeout=timeout_s)
+    finally:
+        _stop(process)
+    return process.returncode, out
+
+
+def metrics(out: Path) -> dict[str, object]:
+    return json.loads((out / "metrics.json").read_text())
+
+
+# -- the host against a rig ------------------------------------------------------------------------
+def test_host_drives_the_rig_as_the_lockstep_run_over_the_virtual_bus(tmp_path: Path) -> None:
+    """Scenario 1 against the rig: contact, firm contact and the HFCS ratio near the same
+    configuration's run in one process over the virtual bus, on the lockstep clock."""
+    duration = "duration_s=14"
+    with rig_process("--host-timeout", "1") as (rig, port):
+        status, out = finished(host(port, tmp_path / "host", duration))
+        assert status == 0, out
+        rig_status = rig.finish(30)
+    assert rig_status == 0, rig.lines
+    summary = next(line for line in rig.lines if line.startswith("teleop rig: stopped"))
+    assert "the host has gone" in summary
+    from_host, from_nodes = map(int, re.search(r"\((\d+) from the host, (\d+) from the nodes\)", summary).groups())
+    # every cycle the host sends a SYNC and a command per robot, and every node answers each SYNC
+    assert from_host >= 3 * 14000
+    assert from_nodes >= 5 * 14000
+
+    lockstep = tmp_path / "lockstep"
+    done = subprocess.run([*TELEOP, "run", RIG_CONFIG, "--set", "buses.can0.interface=virtual",
+                           "--set", "buses.can0.channel=rig-lockstep", "--set", "buses.can0.receive_timeout_s=0",
+                           "--set", "clock=lockstep", "--set", duration, "--out", str(lockstep), "--no-plots",
+                           "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 0, done.stderr
+    across, alone = metrics(tmp_path / "host"), metrics(lockstep)
+    assert across["safety_state"] == "ok"
+    assert across["contact_episodes"] >= 1
+    assert across["firm_contact_s"] > 0.5 * alone["firm_contact_s"] > 0
+    assert abs(across["hfcs_ratio"] - alone["hfcs_ratio"]) < 0.15
+    assert across["frame_round_trip_p50_s"] is not None and across["frame_round_trip_p50_s"] > 0
+
+
+def test_host_latches_when_the_rig_is_killed(tmp_path: Path) -> None:
+    with rig_process() as (rig, port):
+        run = host(port, tmp_path / "host", "duration_s=20")
+        rig.wait_for("the host's first SYNC")
+        time.sleep(1.0)
+        os.kill(rig.process.pid, signal.SIGKILL)
+        status, out = finished(run)
+    assert status == 3, out  # the supervisor latched; the run went on to its end
+    result = metrics(tmp_path / "host")
+    assert result["safety_state"] != "ok"
+    first = result["faults"][0]
+    assert first["kind"] in ("bus_error", "node_silent", "stale"), first
+    assert "Traceback" not in out
+
+
+def test_rig_ends_when_the_host_is_killed(tmp_path: Path) -> None:
+    with rig_process("--host-timeout", "1") as (rig, port):
+        run = host(port, tmp_path / "host", "duration_s=30")
+        rig.wait_for("the host's first SYNC")
+        time.sleep(0.5)
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait(10)
+        killed_at = time.monotonic()
+        status = rig.finish(20)
+        ended_after_s = time.monotonic() - killed_at
+    assert status == 0, rig.lines
+    assert any("the host has gone: no SYNC for 1 s" in line for line in rig.lines), rig.lines
+    assert ended_after_s < 15.0
+    assert any(re.search(r"\d+ frames \(\d+ from the host", line) for line in rig.lines), rig.lines
+
+
+def test_rig_refuses_an_address_it_cannot_serve() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = subprocess.run([*TELEOP, "rig", RIG_CONFIG, *channel_set(port), "--wait-for-host", "5"], cwd=ROOT,
+                              capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "buses.can0.channel" in done.stderr and "cannot serve there" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_rig_refuses_a_configuration_without_a_remote_bus() -> None:
+    done = subprocess.run([*TELEOP, "rig", str(ROOT / "configs" / "vcan_mva.yaml"), "--wait-for-host", "5"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 2
+    assert "buses" in done.stderr and "interface: remote" in done.stderr
+
+
+# -- what a remote bus may be ----------------------------------------------------------------------
+def _remote(channel: str, tls: TlsFiles | None = None) -> BusConfig:
+    return BusConfig(interface="remote", channel=channel, fd=True, data_bitrate=5_000_000, tls=tls)
+
+
+def test_a_loopback_channel_needs_no_tls() -> None:
+    for channel in ("ws://127.0.0.1:54701/", "ws://localhost:1234", "ws://[::1]:9/", "ws://127.3.2.1:80/"):
+        assert check_remote(channel, None) is None, channel
+        _remote(channel)
+    assert parse_remote_channel("ws://127.0.0.1/").port == 54701
+
+
+@pytest.mark.parametrize("channel", ["ws://10.0.0.5:54701/", "ws://0.0.0.0:54701/", "ws://rig.lab:54701/"])
+def test_a_network_channel_without_tls_is_refused(channel: str) -> None:
+    with pytest.raises(ValueError, match="is a network address: a surgical robot takes no command from the network"):
+        _remote(channel)
+
+
+def test_tls_rules() -> None:
+    tls = TlsFiles(certificate="host.pem", key="host.key", ca="ca.pem")
+    assert check_remote("wss://10.0.0.5:54701/", tls) is None
+    assert "wss:// needs tls" in str(check_remote("wss://10.0.0.5:54701/", None))
+    assert "must be wss://" in str(check_remote("ws://10.0.0.5:54701/", tls))
+    with pytest.raises(ValueError, match="tls: is for interface: remote"):
+        BusConfig(interface="virtual", channel="x", tls=tls)
+
+
+@pytest.mark.parametrize("channel", ["127.0.0.1:54701", "http://127.0.0.1:1/", "ws://127.0.0.1:1/path",
+                                     "ws://127.0.0.1:99999/", "ws://user@127.0.0.1:1/"])
+def test_a_malformed_channel_is_refused_by_rule(channel: str) -> None:
+    with pytest.raises(ValueError, match="channel"):
+        _remote(channel)
+
+
+def test_validate_names_the_field_of_a_network_channel() -> None:
+    done = subprocess.run([*TELEOP, "validate", RIG_CONFIG, "--set", "buses.can0.channel=ws://192.168.1.20:54701/"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 2
+    assert "buses.can0" in done.stderr and "without authentication" in done.stderr
+
+
+# -- mutual TLS, on loopback -----------------------------------------------------------------------
+def _openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
+
+
+def _certificates(directory: Path) -> dict[str, Path]:
+    """A CA, and a rig's and a host's certificate signed by it; a stranger's signed by another CA."""
+    key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    for ca in ("ca", "other_ca"):
+        _openssl("req", "-x509", *key, "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-days", "2", "-subj", f"/CN={ca}",
+                 cwd=directory)
+    for name, ca in (("rig", "ca"), ("host", "ca"), ("stranger", "other_ca")):
+        _openssl("req", *key, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}", cwd=directory)
+        _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+                 "-out", f"{name}.pem", "-days", "2", cwd=directory)
+    return {p.stem + p.suffix: p for p in directory.iterdir()}
+
+
+def _tls_set(port: int, files: dict[str, Path], who: str) -> list[str]:
+    tls = f"{{certificate: {files[who + '.pem']}, key: {files[who + '.key']}, ca: {files['ca.pem']}}}"
+    return ["--set", f"buses.can0.channel=wss://127.0.0.1:{port}/", "--set", f"buses.can0.tls={tls}"]
+
+
+def test_mutual_tls_admits_the_host_the_ca_signed_and_no_other(tmp_path: Path) -> None:
+    files = _certificates(tmp_path)
+    port = free_port()
+    rig = Rig(port, "--host-timeout", "1", *_tls_set(port, files, "rig"))
+    try:
+        assert "mutual TLS" in rig.wait_for("waiting for the host")
+        stranger = subprocess.run([*TELEOP, "run", RIG_CONFIG, *_tls_set(port, files, "stranger"), "--set",
+                                   "duration_s=0.5", "--out", str(tmp_path / "stranger"), "--no-plots", "--no-progress"],
+                                  cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+        assert stranger.returncode != 0
+        assert "Traceback" not in stranger.stderr
+        welcome = subprocess.run([*TELEOP, "run", RIG_CONFIG, *_tls_set(port, files, "host"), "--set", "duration_s=1",
+                                  "--set", "safety.enabled=false", "--out", str(tmp_path / "host"), "--no-plots",
+                                  "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+        assert welcome.returncode == 0, welcome.stderr
+        health = json.loads((tmp_path / "host" / "health.json").read_text())
+        assert health["master_robot"]["counters"]["rx_ok"] > 500
+        assert rig.finish(30) == 0
+    finally:
+        _stop(rig.process)
+
+
+# -- a port whose interface fails --------------------------------------------------------------
+class _VanishingBus(can.BusABC):
+    """An interface whose other end goes away: recv raises as python-can-remote's does, send as a socket does."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="gone")
+        self.shut = False
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise _Closed("Status: 1006, reason: Socket closed unexpectedly")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        raise OSError(107, "Transport endpoint is not connected")
+
+
+class _Closed(Exception):
+    """Like python-can-remote's WebsocketClosed: not an OSError, not a CanError."""
+
+
+def test_a_port_whose_interface_fails_refuses_every_send_and_the_master_counts_them() -> None:
+    port = CanPort(_VanishingBus(), BusConfig(interface="remote", channel="ws://127.0.0.1:1/"), "can0")
+    assert port.drain() == 0
+    assert port.failure is not None and "Socket closed unexpectedly" in port.failure
+    assert port.wait(0.05, lambda: False) is False
+    master = CanMaster([port])
+    master.sync()
+    master.sync()
+    assert master.errors == {"can0": 2} and master.sent == {"can0": 0}
+    with pytest.raises(can.CanOperationError, match="failed"):
+        port.send(can.Message(arbitration_id=1, data=b"\x00"))
+    port.close()  # the other end is gone: no goodbye, no exception
+    assert port.closed
+
+
+def test_a_send_that_breaks_the_socket_fails_the_port() -> None:
+    port = CanPort(_VanishingBus(), BusConfig(interface="remote", channel="ws://127.0.0.1:1/"), "can0")
+    with pytest.raises(can.CanOperationError, match="BrokenPipeError"):
+        port.send(can.Message(arbitration_id=1, data=b"\x00"))
+    assert port.failure is not None
+    assert port.drain() == 0  # failed: recv is not called again
+    port.close()
