@@ -98,6 +98,12 @@ class Rig:
         if not self.buses:
             raise ConfigError([ConfigIssue("buses", f"teleop rig serves buses with interface: {REMOTE_INTERFACE}; "
                                                     "no device here is on one")], str(config))
+        elsewhere = [name for name, config in host_view.devices.items() if getattr(config, "bus", None) not in self.buses]
+        if elsewhere:
+            # the host would simulate these in a world of its own, beside the rig's
+            raise ConfigError([ConfigIssue(f"devices.{elsewhere[0]}", "is not on a bus with interface: "
+                                           f"{REMOTE_INTERFACE}: with a rig, every device is on one, so that there is "
+                                           "one world, the rig's")], str(config))
         self.tls = {name: host_view.run.buses[name].tls for name in self.buses}
         self.loaded = load_config(config, [*(overrides or []), *rig_side_overrides(self.buses)])
         self.source = str(config)

@@ -118,7 +118,7 @@ def metrics(out: Path) -> dict[str, object]:
 def test_host_drives_the_rig_as_the_lockstep_run_over_the_virtual_bus(tmp_path: Path) -> None:
     """Scenario 1 against the rig: contact, firm contact and the HFCS ratio near the same
     configuration's run in one process over the virtual bus, on the lockstep clock."""
-    duration = "duration_s=14"
+    duration = "duration_s=12.5"  # the slave touches the heart at 10 s
     with rig_process("--host-timeout", "1") as (rig, port):
         status, out = finished(host(port, tmp_path / "host", duration))
         assert status == 0, out
@@ -128,8 +128,8 @@ def test_host_drives_the_rig_as_the_lockstep_run_over_the_virtual_bus(tmp_path: 
     assert "the host has gone" in summary
     from_host, from_nodes = map(int, re.search(r"\((\d+) from the host, (\d+) from the nodes\)", summary).groups())
     # every cycle the host sends a SYNC and a command per robot, and every node answers each SYNC
-    assert from_host >= 3 * 14000
-    assert from_nodes >= 5 * 14000
+    assert from_host >= 3 * 12500
+    assert from_nodes >= 5 * 12500
 
     lockstep = tmp_path / "lockstep"
     done = subprocess.run([*TELEOP, "run", RIG_CONFIG, "--set", "buses.can0.interface=virtual",
@@ -147,7 +147,7 @@ def test_host_drives_the_rig_as_the_lockstep_run_over_the_virtual_bus(tmp_path: 
 
 def test_host_latches_when_the_rig_is_killed(tmp_path: Path) -> None:
     with rig_process() as (rig, port):
-        run = host(port, tmp_path / "host", "duration_s=20")
+        run = host(port, tmp_path / "host", "duration_s=6")
         rig.wait_for("the host's first SYNC")
         time.sleep(1.0)
         os.kill(rig.process.pid, signal.SIGKILL)
@@ -326,3 +326,10 @@ def test_a_send_that_breaks_the_socket_fails_the_port() -> None:
     assert port.failure is not None
     assert port.drain() == 0  # failed: recv is not called again
     port.close()
+
+
+def test_rig_refuses_a_device_the_host_would_simulate_itself() -> None:
+    done = subprocess.run([*TELEOP, "rig", RIG_CONFIG, "--set", "devices.heart_tracker={backend: sim.heart_tracker}",
+                           "--wait-for-host", "5"], cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "devices.heart_tracker" in done.stderr and "one world" in done.stderr
