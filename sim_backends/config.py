@@ -279,6 +279,11 @@ class QuanserConfig(SimRobotConfig):
 Six = tuple[float, float, float, float, float, float]
 
 
+#: the lowest low-pass cutoff a simulated sensor accepts, as a fraction of its sample rate: a
+#: Butterworth filter's rest state is a singular system from about 2e-9 of it (orders 2-8)
+MIN_CUTOFF_OF_SAMPLE_RATE = 1e-6
+
+
 class ForceSensorConfig(BaseModel):
     model_config = STRICT_CONFIG
     mounted_on: str = Field(description="the robot whose tool this sensor carries")
@@ -304,6 +309,10 @@ class ForceSensorConfig(BaseModel):
         if self.filter_cutoff_hz is not None and self.filter_cutoff_hz >= self.sample_rate_hz / 2:
             raise ValueError(f"filter_cutoff_hz ({self.filter_cutoff_hz:g} Hz) must be below half of sample_rate_hz "
                              f"({self.sample_rate_hz / 2:g} Hz): a digital filter cannot cut off above Nyquist")
+        if self.filter_cutoff_hz is not None and self.filter_cutoff_hz < MIN_CUTOFF_OF_SAMPLE_RATE * self.sample_rate_hz:
+            raise ValueError(f"filter_cutoff_hz ({self.filter_cutoff_hz:g} Hz) must be at least "
+                             f"{MIN_CUTOFF_OF_SAMPLE_RATE:g} of sample_rate_hz ({self.sample_rate_hz:g} Hz): below that "
+                             "the filter's sections are singular in double precision (and would take days to settle)")
         return self
 
 

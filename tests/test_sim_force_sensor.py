@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import signal, stats
 
 from drivers import DeviceStateError, RobotCommand, create_device
@@ -319,3 +321,26 @@ def test_half_rate_sensor_stays_on_its_sample_grid_over_a_long_run(sim_rig):
     bad = [(changes[5 + i + 1], int(g)) for i, g in enumerate(gaps) if g != 2]
     assert not bad, f"(physics step, steps since the previous sample) off the 2-step grid: {bad}"
     assert len(changes) in (25000, 25001)
+
+
+@settings(max_examples=60, deadline=None)
+@given(order=st.integers(1, 8), ratio=st.floats(1e-6, 0.499), sample_rate_hz=st.floats(100.0, 1e5))
+def test_every_cutoff_the_config_accepts_gives_a_filter_with_a_finite_rest_state(order, ratio, sample_rate_hz):
+    """What ForceSensorConfig admits, the sensor can build: no singular filter at construction."""
+    from sim_backends.config import JR3Config
+    from sim_backends.lti import butter_lowpass_sos, sosfilt_zi
+
+    cutoff_hz = ratio * sample_rate_hz
+    config = JR3Config(mounted_on="master_robot", sample_rate_hz=sample_rate_hz, filter_cutoff_hz=cutoff_hz,
+                       filter_order=order)
+    zi = sosfilt_zi(butter_lowpass_sos(config.filter_order, cutoff_hz, sample_rate_hz))
+    assert np.all(np.isfinite(zi))
+
+
+def test_a_cutoff_too_low_to_compute_is_refused_by_rule():
+    from pydantic import ValidationError
+
+    from sim_backends.config import JR3Config
+
+    with pytest.raises(ValidationError, match="must be at least 1e-06 of sample_rate_hz"):
+        JR3Config(mounted_on="master_robot", sample_rate_hz=10000.0, filter_cutoff_hz=1e-6)
