@@ -25,7 +25,8 @@ if TYPE_CHECKING:
     from teleop.config import ConfigIssue, PIDSpec, RunConfig
 
 
-def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float, rate_hz: float) -> float:
+def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float, rate_hz: float,
+                    delay_cycles: int = 0) -> float:
     """Largest modulus of the sampled closed loop's poles: the PID of ``teleop.pid`` on the ZOH plant.
 
     Computed as the eigenvalues of the closed loop's state matrix rather than the roots of its
@@ -35,10 +36,33 @@ def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, k
     integral up to the last cycle ``I`` and the last error ``e_prev``; per cycle, with ``e = -C x``:
 
         u = (Kp + Ki T + Kd / T) e + Ki I - (Kd / T) e_prev,  x <- A x + B u,  I <- I + T e,  e_prev <- e
+
+    ``delay_cycles``: the measurement reaches the PID that many periods late (a bus whose answers
+    come after the cycle's wait: ``teleop rig``), modelled as a delay line on the plant's output.
     """
     t = 1.0 / rate_hz
-    ad, bd, cd = zoh_state_space(num, den, t)
+    ad, bd, cd = delayed_output(*zoh_state_space(num, den, t), delay_cycles)
     return closed_loop_pole_radius(ad, bd, cd, t, kp, ki, kd)
+
+
+def delayed_output(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, cycles: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sampled plant with its output ``cycles`` periods late: ``y_k = C x_(k-cycles)``."""
+    if cycles < 0:
+        raise ValueError(f"delay_cycles must be >= 0, got {cycles}")
+    if cycles == 0:
+        return ad, bd, cd
+    n = ad.shape[0]
+    size = n + cycles
+    a = np.zeros((size, size))
+    a[:n, :n] = ad
+    a[n, :n] = cd[0]  # the first delay stage takes this cycle's output
+    for stage in range(1, cycles):
+        a[n + stage, n + stage - 1] = 1.0
+    b = np.zeros((size, 1))
+    b[:n] = bd
+    c = np.zeros((1, size))
+    c[0, size - 1] = 1.0
+    return a, b, c
 
 
 def zoh_state_space(num: tuple[float, ...], den: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,6 +1,7 @@
 """PID anti-windup, contact detection hysteresis and debounce, and the discrete stability check."""
 
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -174,3 +175,24 @@ def test_the_integral_limit_holds_while_the_output_is_not_saturated():
         for _ in range(1000):  # 1 s of unit error: a free integral would reach +-1
             pid.step(e)
         assert pid.integral == e * 0.05 and not pid.saturated
+
+
+def test_a_delayed_measurement_is_what_separates_the_rig_gains_from_the_bus_gains():
+    """configs/rig_mva.yaml's PID stays stable with its measurements up to two periods late; the
+    in-process bus's gains (vcan_mva) are not stable with even one (teleop.stability.pid_pole_radius)."""
+    from sim_backends.phantom import EQ5_DENOMINATOR, EQ5_NUMERATOR
+    from teleop.config import load_config
+    from teleop.stability import pid_pole_radius
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+
+    def radius(config: str, delay: int) -> float:
+        pid = load_config(configs / Path(config).name).run.controller.master.pid
+        return pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, pid.kp, pid.ki, pid.kd, 1000.0, delay)
+
+    assert radius("configs/vcan_mva.yaml", 0) < 1.0 < radius("configs/vcan_mva.yaml", 1)
+    assert all(radius("configs/rig_mva.yaml", delay) < 1.0 for delay in (0, 1, 2))
+    assert pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0) == pid_pole_radius(
+        EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0, 0)
+    with pytest.raises(ValueError, match="delay_cycles"):
+        pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0, -1)
