@@ -333,3 +333,18 @@ def test_rig_refuses_a_device_the_host_would_simulate_itself() -> None:
                            "--wait-for-host", "5"], cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
     assert done.returncode == 2, done.stdout + done.stderr
     assert "devices.heart_tracker" in done.stderr and "one world" in done.stderr
+
+
+def test_a_hung_rig_does_not_hang_the_host(tmp_path: Path) -> None:
+    """A rig that is stopped (SIGSTOP), not gone: the host latches, ends its run and shuts down."""
+    with rig_process() as (rig, port):
+        run = host(port, tmp_path / "host", "duration_s=3")
+        rig.wait_for("the host's first SYNC")
+        time.sleep(0.5)
+        os.kill(rig.process.pid, signal.SIGSTOP)
+        try:
+            status, out = finished(run, 60)
+        finally:
+            os.kill(rig.process.pid, signal.SIGCONT)
+    assert status == 3, out
+    assert metrics(tmp_path / "host")["safety_state"] != "ok"

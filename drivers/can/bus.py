@@ -40,7 +40,7 @@ from can.interfaces.virtual import VirtualBus
 from pydantic import BaseModel, Field, model_validator
 
 from drivers.can.catalog import Layout
-from drivers.can.remote import REMOTE_INTERFACE, TlsFiles, check_remote, client_ssl_context
+from drivers.can.remote import REMOTE_INTERFACE, TlsFiles, check_remote, client_ssl_context, close_remote
 from drivers.config import STRICT_CONFIG
 from drivers.histogram import Histogram
 
@@ -236,6 +236,10 @@ class BusOpenError(OSError):
     """A bus that could not be opened; the message names its interface and channel."""
 
 
+#: how long a send on a remote bus may block before the bus counts as failed (a hung rig)
+REMOTE_SEND_TIMEOUT_S = 0.1
+
+
 def open_bus(config: BusConfig) -> can.BusABC:
     """``can.Bus(interface=..., channel=..., bitrate=..., fd=..., data_bitrate=..., **options)`` (a
     remote bus over wss:// also gets the ``ssl_context`` of its ``tls:`` files)."""
@@ -249,6 +253,9 @@ def open_bus(config: BusConfig) -> can.BusABC:
             # python-can-remote's client leaves Nagle's algorithm on: a SYNC sent right after the
             # last cycle's commands would wait for their acknowledgement (its server turns it off)
             remote_socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            # and its sends block: a rig that stops reading (hung, not gone) would hold the loop once
+            # the socket's buffer is full; with a timeout the send fails and so does the port
+            remote_socket.settimeout(REMOTE_SEND_TIMEOUT_S)
         return bus
     except (OSError, can.CanError, ValueError) as exc:
         raise BusOpenError(f"cannot open {config.interface} channel {config.channel!r}: {exc}") from exc
@@ -445,14 +452,10 @@ class CanPort:
             return
         self._closed = True
         self.stop_recording()
-        try:
+        if self.config.interface == REMOTE_INTERFACE:
+            close_remote(self.bus)  # bounded: the other process may be gone, or hung
+        else:
             self.bus.shutdown()
-        except OSError:
-            if self.failure is None:
-                raise
-            # a remote bus whose other process has gone cannot say goodbye to it: mark it shut down
-            # (python-can's own bookkeeping), so that it does not try again when it is collected
-            can.BusABC.shutdown(self.bus)
 
     def __enter__(self) -> CanPort:
         return self

@@ -18,11 +18,13 @@ would be readable on the wire anyway.
 from __future__ import annotations
 
 import ipaddress
+import socket
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
 
+import can
 from pydantic import BaseModel, Field
 
 from drivers.config import STRICT_CONFIG
@@ -129,3 +131,23 @@ def client_ssl_context(tls: TlsFiles) -> ssl.SSLContext:
 def server_ssl_context(tls: TlsFiles) -> ssl.SSLContext:
     """The rig's side: present our certificate, accept only a host whose certificate ``tls.ca`` signed."""
     return _load_tls(ssl.create_default_context(ssl.Purpose.CLIENT_AUTH), tls)
+
+
+def close_remote(bus: can.BusABC) -> None:
+    """Shut a remote bus down in bounded time: say goodbye (a WebSocket close), close the socket.
+
+    python-can-remote's own ``shutdown`` then waits for the server's answer to the goodbye with no
+    time limit, so a rig that is stopped but not gone (SIGSTOP, a hung machine) would hang the host's
+    shutdown, which must go on to deactivate everything else.
+    """
+    protocol = getattr(bus, "remote_protocol", None)
+    sock = getattr(bus, "socket", None)
+    try:
+        if protocol is not None:
+            protocol.close()
+    except OSError:
+        pass  # the other side is gone already
+    finally:
+        if isinstance(sock, socket.socket):
+            sock.close()
+        can.BusABC.shutdown(bus)  # python-can's own bookkeeping: shut down, not again when collected
