@@ -481,6 +481,8 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
         if memory is None:
             _check_telemetry_space(service, out)
         service.telemetry_sink = memory
+        recorded = _recorded_metrics(service) if memory is None else None
+        service.telemetry_observer = recorded.add_rows if recorded is not None else None
     except RuntimeError as exc:  # a bus that will not open: the hardware, not the configuration
         service.shutdown()
         print(f"run failed: {exc}", file=sys.stderr)
@@ -527,7 +529,9 @@ def execute_run(loaded: Any, out: Path, source: str, *, progress: bool = True, p
               "telemetry_rows": result.telemetry_rows, "wall_s": result.wall_s,
               **result.wall_clock_metrics(run.controller.period_s), **live_record}
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
-    metrics = _report(out, telemetry_path, loaded, record, plots=plots, memory=memory)
+    if recorded is not None and not recorded.complete(result.telemetry_rows):
+        recorded = None  # not every row written reached it: the metrics are read from the file
+    metrics = _report(out, telemetry_path, loaded, record, plots=plots, memory=memory, recorded=recorded)
     print(f"results in {out}/ ({result.cycles} cycles, {result.sim_time_s:.1f} s simulated in {result.wall_s:.1f} s)")
     if failure is not None:
         return RunOutcome(EXIT_RUNTIME, metrics, f"run failed: {failure}")
@@ -607,6 +611,17 @@ def _memory_telemetry(service: Any, out: Path) -> Any:
         return None
     return MemoryTelemetryWriter(out / f"telemetry.{telemetry.format}", service.telemetry_columns(),
                                  telemetry.block_rows)
+
+
+def _recorded_metrics(service: Any) -> Any:
+    """The metrics of the built ``service``'s telemetry file, taken as its writer writes the rows
+    (``teleop.analysis.RecordedMetrics``), or None if it records none."""
+    from teleop.analysis import RecordedMetrics
+
+    run = service.run_config
+    if not run.telemetry.enabled:
+        return None
+    return RecordedMetrics(service.telemetry_columns(), run.controller.force_scale, run.controller.axis)
 
 
 def _check_telemetry_space(service: Any, out: Path) -> None:
@@ -723,10 +738,12 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plots: bool,
             n_rows: int | None = None, safety_dir: Path | None = None,
-            memory: Any = None) -> dict[str, Any] | None:
+            memory: Any = None, recorded: Any = None) -> dict[str, Any] | None:
     """Metrics (and plots) of a recorded run, written to ``out``; ``record`` is the run's own
     (run.json: ``wall_s``, ``stopped_by``, ``telemetry_rows``, the wall-clock figures), joined to the
-    metrics. ``memory``: the run's ``MemoryTelemetryWriter``, read instead of the file ``telemetry``."""
+    metrics. ``memory``: the run's ``MemoryTelemetryWriter``, read instead of the file ``telemetry``;
+    ``recorded``: the metrics taken as the file was written (``teleop.analysis.RecordedMetrics``,
+    every row of it), finished instead of reading the file back."""
     from teleop import analysis, paper
     from teleop.service import WALL_CLOCK_METRICS
 
@@ -735,14 +752,18 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
         return None
     controller = loaded.run.controller
     heart = getattr(loaded.world, "heart", None)
-    given = dict(axis=controller.axis, heart_frequency_rad_s=getattr(heart, "frequency_rad_s", None),
+    given = dict(heart_frequency_rad_s=getattr(heart, "frequency_rad_s", None),
                  heart_amplitude_m=getattr(heart, "amplitude_m", None), wall_s=record.get("wall_s"))
     # In blocks, in memory that does not grow with the length of the run, and always so: `teleop
     # report` then reproduces a run's metrics to the last digit, plots or not. The blocks of the
-    # telemetry kept in memory are the file's (teleop.telemetry.MemoryTelemetryWriter): the same metrics.
-    metrics: dict[str, Any] = (
-        analysis.metrics_of_file(telemetry, controller.force_scale, n_rows=n_rows, **given) if memory is None else
-        analysis.metrics_of_blocks(memory.columns, memory.blocks, controller.force_scale, n_rows=n_rows, **given))
+    # telemetry kept in memory are the file's (teleop.telemetry.MemoryTelemetryWriter), and so are
+    # those taken as the file was written (teleop.analysis.RecordedMetrics): the same metrics.
+    metrics: dict[str, Any] = dict(
+        recorded.finish(telemetry, **given) if recorded is not None and n_rows is None else
+        analysis.metrics_of_file(telemetry, controller.force_scale, controller.axis, n_rows=n_rows, **given)
+        if memory is None else
+        analysis.metrics_of_blocks(memory.columns, memory.blocks, controller.force_scale, controller.axis,
+                                   n_rows=n_rows, **given))
     safety_path = (safety_dir or out) / "safety.json"
     if safety_path.exists():  # the supervisor's record of the run (teleop run writes it)
         metrics.update(_read_json(safety_path))

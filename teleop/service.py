@@ -364,6 +364,10 @@ class Service:
     #: the writer to record into instead of ``telemetry.format``'s file, if set before ``run``
     #: (``teleop.telemetry.MemoryTelemetryWriter``: a sweep's point, whose telemetry is not kept)
     telemetry_sink: TelemetryWriter | None = None
+    #: handed every block the telemetry file's writer has written (``TelemetryWriter.on_block``),
+    #: if set before ``run``: ``teleop.analysis.RecordedMetrics.add_rows``, the run's metrics
+    #: without reading its file back
+    telemetry_observer: Callable[[Any], None] | None = None
 
     def _read_once_before_the_loop(self) -> None:
         """Wall clock: one SYNC, and every device read once, just before the first cycle.
@@ -395,8 +399,8 @@ class Service:
             return self.telemetry_sink
         if telemetry.format == "mcap":
             return McapTelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows,
-                                       self.run_config.controller.force_scale, faults)
-        return TelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows)
+                                       self.run_config.controller.force_scale, faults, self.telemetry_observer)
+        return TelemetryWriter(path, self.telemetry_columns(), telemetry.block_rows, self.telemetry_observer)
 
     def _ports_round_trips(self) -> list[Histogram]:
         """The frame round trips of every CAN port the devices use (a shared one once)."""

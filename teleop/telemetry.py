@@ -14,7 +14,9 @@ it then appends to the CSV with one ``copy_file_range``. Both run in native code
 formatting overlaps the loop on the second core. Handing polars the open Python file instead made it
 call the file's ``write`` with the GIL held for each piece: the control loop waited for the GIL up
 to 4 ms at each block (a missed deadline on the wall clock) and lockstep ran a third slower. A
-crash loses at most the block being filled and the one being appended.
+crash loses at most the block being filled and the one being appended. The writer's thread also
+hands each block it has written to ``on_block`` (``teleop run``: ``teleop.analysis.RecordedMetrics``,
+so that the run's metrics need not read the file back).
 
 A sweep's point keeps no telemetry, only its metrics (``teleop sweep`` without ``--keep-telemetry``):
 ``MemoryTelemetryWriter`` keeps the blocks as they are, doubles, and hands them to the metrics
@@ -32,7 +34,7 @@ import struct
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,10 +48,14 @@ class TelemetryWriter:
     #: whether the blocks are written by a thread of their own (False: kept at once, by the loop's)
     threaded = True
 
-    def __init__(self, path: Path, columns: list[str], block_rows: int = 4096) -> None:
+    def __init__(self, path: Path, columns: list[str], block_rows: int = 4096,
+                 on_block: Callable[[np.ndarray], None] | None = None) -> None:
         self.path = Path(path)
         self.columns = list(columns)
         self.block_rows = block_rows
+        #: called with each block written, ``(rows, columns)`` doubles, on the thread that wrote it
+        #: (``teleop.analysis.RecordedMetrics.add_rows``: the metrics without reading the file back)
+        self.on_block = on_block
         self.rows_written = 0
         self._width = len(self.columns)
         self._pack_row = struct.Struct(f"{self._width}d").pack_into
@@ -90,8 +96,7 @@ class TelemetryWriter:
             self._filled = 0
             rows = filled // self._row_bytes
             if self._thread is None:
-                self._write_block(rows, block)
-                self.rows_written += rows
+                self._keep_block(rows, block)
             else:
                 self._queue.put((rows, block))
 
@@ -113,13 +118,17 @@ class TelemetryWriter:
             item = self._queue.get()
             if item is None:
                 return
-            rows, data = item
             try:
-                self._write_block(rows, data)
-                self.rows_written += rows
+                self._keep_block(*item)
             except BaseException as exc:  # surfaced to the loop at its next flush
                 self._error = exc
                 return
+
+    def _keep_block(self, rows: int, data: bytearray) -> None:
+        self._write_block(rows, data)
+        self.rows_written += rows
+        if self.on_block is not None:
+            self.on_block(np.frombuffer(data, dtype=np.float64).reshape(rows, self._width))
 
     # -- the format: the CSV file here, telemetry.mcap in McapTelemetryWriter ------------------
     def _open(self) -> None:
@@ -222,11 +231,11 @@ class McapTelemetryWriter(TelemetryWriter):
     new entry sent after the block it came with, and at close."""
 
     def __init__(self, path: Path, columns: list[str], block_rows: int = 4096, force_scale: float = 1.0,
-                 faults: Sequence[Any] = ()) -> None:
+                 faults: Sequence[Any] = (), on_block: Callable[[np.ndarray], None] | None = None) -> None:
         self.force_scale = force_scale
         self.faults = faults
         self._faults_sent = 0
-        super().__init__(path, columns, block_rows)
+        super().__init__(path, columns, block_rows, on_block)
 
     def _open(self) -> None:
         self._process = subprocess.Popen([sys.executable, "-m", "teleop.mcap_io", "record", str(self.path)],

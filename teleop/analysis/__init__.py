@@ -13,8 +13,9 @@ One module per job, their names re-exported here:
 * :mod:`~teleop.analysis.spectral`: the spectral toolkit (amplitudes of sinusoids, its error bounds);
 * :mod:`~teleop.analysis.compensation`: HFCS and LFCS over the firm-contact window;
 * :mod:`~teleop.analysis.streaming`: the metrics over a table given block after block;
-* :mod:`~teleop.analysis.metrics`: the metrics of a table, a file or any blocks, and their keys
-  (:func:`metric_keys`, read off the metrics themselves);
+* :mod:`~teleop.analysis.metrics`: the metrics of a table, a file or any blocks, or of a run's rows
+  as they are recorded (:class:`RecordedMetrics`), and their keys (:func:`metric_keys`, read off
+  the metrics themselves);
 * :mod:`~teleop.analysis.serialize`: the metrics as strict JSON (NaN as ``null``).
 """
 
@@ -23,7 +24,14 @@ from __future__ import annotations
 from teleop.analysis.compensation import SpectralAnalysis, analyze_spectra, column, heart_signal
 from teleop.analysis.contact import contact_episodes, contact_runs, firm_contact_interval, sample_period
 from teleop.analysis.loading import BLOCK_BYTES, block_rows, load_telemetry, row_blocks, telemetry_blocks, telemetry_header
-from teleop.analysis.metrics import METRIC_KEYS, compute_metrics, metric_keys, metrics_of_blocks, metrics_of_file
+from teleop.analysis.metrics import (
+    METRIC_KEYS,
+    RecordedMetrics,
+    compute_metrics,
+    metric_keys,
+    metrics_of_blocks,
+    metrics_of_file,
+)
 from teleop.analysis.serialize import json_value, metrics_from_json, metrics_to_json, write_metrics_json
 from teleop.analysis.spectral import (
     PAD_FACTOR,
@@ -47,6 +55,7 @@ __all__ = [
     "METRIC_KEYS",
     "PAD_FACTOR",
     "MetricsAccumulator",
+    "RecordedMetrics",
     "SpectralAnalysis",
     "amplitude_spectrum",
     "analyze_spectra",

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from teleop.analysis.compensation import _columns
-from teleop.analysis.loading import telemetry_blocks, telemetry_header
+from teleop.analysis.loading import block_rows, telemetry_blocks, telemetry_header
 from teleop.analysis.streaming import Blocks, MetricsAccumulator, _span_amplitude, _streamed_sinusoid_amplitude
 
 
@@ -125,6 +125,13 @@ def metrics_of_blocks(names: Sequence[str], blocks: Blocks, force_scale: float, 
     accumulator = MetricsAccumulator(names, force_scale, axis)
     for block in blocks(accumulator.columns, n_rows, 0):
         accumulator.add(block)
+    return _finish(accumulator, blocks, heart_frequency_rad_s, heart_amplitude_m, wall_s, n_rows)
+
+
+def _finish(accumulator: MetricsAccumulator, blocks: Blocks, heart_frequency_rad_s: float | None,
+            heart_amplitude_m: float | None, wall_s: float | None, n_rows: int | None) -> dict[str, float | int]:
+    """The metrics of the table ``accumulator`` was given every block of (its first ``n_rows``
+    rows); ``blocks`` reads rows of it again where the metrics need them a second time."""
 
     def rows(start: int, stop: int, wanted: list[str]) -> dict[str, np.ndarray]:
         last = stop if n_rows is None else min(stop, n_rows)
@@ -136,6 +143,78 @@ def metrics_of_blocks(names: Sequence[str], blocks: Blocks, force_scale: float, 
             blocks, accumulator.hand_force, start, stop, frequency_hz, accumulator.period, n_rows)
 
     return accumulator.finish(heart_frequency_rad_s, heart_amplitude_m, wall_s, rows, span_amplitude)
+
+
+class RecordedMetrics:
+    """The metrics of a run's telemetry taken as its rows are recorded, so that ``teleop run`` need
+    not read its file back: the telemetry writer's thread hands :meth:`add_rows` every block it has
+    written (``teleop.telemetry.TelemetryWriter``, ``on_block``), and :meth:`finish` gives
+    :func:`metrics_of_file` of that file, to the last bit: the rows are regrouped into the blocks
+    :func:`telemetry_blocks` cuts (:func:`block_rows` rows each), and the file holds every double
+    exactly. Memory does not grow with the run (:func:`metrics_of_blocks`; a block of rows is
+    pending at most). Where the metrics read rows a second time (a firm-contact run chosen only
+    with the final sample period, a span of several contacts), :meth:`finish` reads them from the
+    file. A failure here only marks the metrics :attr:`failed`; the caller then takes them from
+    the file (where the same failure is raised where it can be seen)."""
+
+    def __init__(self, names: Sequence[str], force_scale: float, axis: str = "x") -> None:
+        if "time_s" not in names:
+            raise ValueError("the telemetry has no time_s column")
+        self.names = list(names)
+        self.accumulator = MetricsAccumulator(self.names, force_scale, axis)
+        self.rows = 0  # rows taken so far
+        self.failed = False
+        self._block_rows = block_rows(len(self.names))
+        self._read = [(name, self.names.index(name)) for name in self.accumulator.columns]
+        self._pending: list[np.ndarray] = []  # (rows, columns) each, fewer than a block in all
+        self._pending_rows = 0
+
+    def add_rows(self, rows: np.ndarray) -> None:
+        """The next rows of the table, ``(rows, columns)`` float64 (kept until used: not to be reused)."""
+        if self.failed:
+            return
+        try:
+            if rows.ndim != 2 or rows.shape[1] != len(self.names):
+                raise ValueError(f"rows of shape {rows.shape} for {len(self.names)} columns")
+            self._pending.append(rows)
+            self._pending_rows += len(rows)
+            self.rows += len(rows)
+            if self._pending_rows >= self._block_rows:
+                joined = np.concatenate(self._pending)
+                whole = len(joined) - len(joined) % self._block_rows
+                for start in range(0, whole, self._block_rows):
+                    self._add(joined[start:start + self._block_rows])
+                self._pending = [joined[whole:].copy()] if whole < len(joined) else []  # not a view of all
+                self._pending_rows = len(joined) - whole
+        except Exception:  # noqa: BLE001 - the file has the rows: the caller reads them back
+            self.failed = True
+            self._pending = []
+
+    def _add(self, rows: np.ndarray) -> None:
+        self.accumulator.add({name: np.ascontiguousarray(rows[:, i]) for name, i in self._read})
+
+    def complete(self, rows: int | None) -> bool:
+        """Take the last rows (fewer than a block); whether the metrics have all ``rows`` rows the
+        file has (the writer's ``rows_written``), none failed."""
+        if not self.failed and self._pending_rows:
+            try:
+                self._add(np.concatenate(self._pending))
+            except Exception:  # noqa: BLE001 - as in add_rows: the file is read instead
+                self.failed = True
+        self._pending, self._pending_rows = [], 0
+        return not self.failed and self.rows == rows
+
+    def finish(self, path: str | os.PathLike[str], heart_frequency_rad_s: float | None = None,
+               heart_amplitude_m: float | None = None, wall_s: float | None = None) -> dict[str, float | int]:
+        """:func:`metrics_of_file` of ``path``, the file the rows were written to (whole now), once
+        :meth:`complete`."""
+        if self.failed or self._pending_rows:
+            raise RuntimeError("the recorded metrics failed or are not complete; read them from the file")
+
+        def blocks(columns: Sequence[str], rows: int | None, first_row: int) -> Iterator[dict[str, np.ndarray]]:
+            return telemetry_blocks(path, columns, n_rows=rows, first_row=first_row)
+
+        return _finish(self.accumulator, blocks, heart_frequency_rad_s, heart_amplitude_m, wall_s, None)
 
 
 @functools.lru_cache(maxsize=2)
