@@ -24,6 +24,7 @@ Lifecycle, driven by ``teleop.service.Service``:
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,19 +133,44 @@ TRANSPORTS: dict[str, str] = {
     "netft": "drivers.netft_transport:NetFTTransport",
 }
 
+#: the configuration model of the devices each transport carries (its ``carries`` is an
+#: ``isinstance`` of it). A device's configuration can be one only if that model's module has been
+#: imported, so :func:`transports_for` finds the transports a configuration uses without importing
+#: the others (python-can, cantools and canopen for a run without a bus).
+CARRIED_CONFIGS: dict[str, str] = {
+    "can": "drivers.can.link:CanDeviceConfig",
+    "canopen": "drivers.canopen.robot:CiA402RobotConfig",
+    "netft": "drivers.netft:NetFTConfig",
+}
+
+
+def _imported(target: str) -> Any:
+    module_name, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module_name), attr)
+
 
 def transport_classes() -> list[type[Transport]]:
     """The transport classes, in ``TRANSPORTS`` order."""
-    classes = []
-    for target in TRANSPORTS.values():
-        module_name, _, attr = target.partition(":")
-        classes.append(getattr(importlib.import_module(module_name), attr))
-    return classes
+    return [_imported(target) for target in TRANSPORTS.values()]
+
+
+def transports_for(configs: Sequence[BaseModel]) -> list[type[Transport]]:
+    """The transports some of the devices configured ``configs`` talk over, in ``TRANSPORTS``
+    order, importing only those (``CARRIED_CONFIGS``)."""
+    used = []
+    for name, target in TRANSPORTS.items():
+        module_name, _, attr = CARRIED_CONFIGS[name].partition(":")
+        model = getattr(sys.modules.get(module_name), attr, None)
+        if model is not None and any(isinstance(config, model) for config in configs):
+            transport: type[Transport] = _imported(target)
+            if any(transport.carries(config) for config in configs):
+                used.append(transport)
+    return used
 
 
 def transport_of(config: BaseModel) -> type[Transport] | None:
     """The transport a device with this configuration talks over, or None (a device in this process)."""
-    return next((cls for cls in transport_classes() if cls.carries(config)), None)
+    return next(iter(transports_for([config])), None)
 
 
 class FirmwareGroup(Firmware):

@@ -29,7 +29,6 @@ from typing import Any
 from pydantic import BaseModel
 
 from drivers import Device, DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, Simulator, create_device
-from drivers.can.bus import CanPort
 from drivers.faults import FaultSpec
 from drivers.errors import DeviceError
 from drivers.histogram import Histogram
@@ -404,6 +403,10 @@ class Service:
 
     def _ports_round_trips(self) -> list[Histogram]:
         """The frame round trips of every CAN port the devices use (a shared one once)."""
+        if "drivers.can.bus" not in sys.modules:  # no device has a port: python-can is not needed
+            return []
+        from drivers.can.bus import CanPort
+
         ports = {id(port): port for device in self.devices.values()
                  if isinstance(port := getattr(device, "port", None), CanPort)}
         return [port.round_trip for port in ports.values() if port.round_trip.count]

@@ -260,3 +260,45 @@ def test_validate_writes_no_file(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["validate", str(CIA402), "--set", "buses.can0.record=can0.blf", "--set", "buses.can1.record=can1.blf"]) == EXIT_OK
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("config", sorted((ROOT / "configs").glob("*.yaml")), ids=lambda path: path.name)
+def test_the_transports_found_for_a_configuration_are_those_that_carry_its_devices(config):
+    """transports_for imports only the transports whose device model is imported
+    (drivers.transport.CARRIED_CONFIGS): the same transports as asking every one of them."""
+    from drivers.transport import CARRIED_CONFIGS, TRANSPORTS, transports_for
+
+    loaded = load_config(config)
+    configs = list(loaded.devices.values())
+    assert transports_for(configs) == [t for t in transport_classes() if any(t.carries(c) for c in configs)]
+    assert list(CARRIED_CONFIGS) == list(TRANSPORTS)
+    for transport in transport_classes():  # carries is an isinstance of the model CARRIED_CONFIGS names
+        module, _, name = CARRIED_CONFIGS[transport.name].partition(":")
+        model = getattr(__import__(module, fromlist=[name]), name)
+        assert all(transport.carries(c) == isinstance(c, model) for c in configs)
+
+
+def test_a_run_without_a_bus_imports_neither_python_can_nor_cantools_nor_canopen():
+    """A fresh process that loads, builds and runs configs/sim_mva.yaml for a few cycles; a bus
+    configuration imports them (drivers.can is imported name by name)."""
+    import subprocess
+    import sys
+
+    script = """
+import sys
+from teleop.config import load_config
+from teleop.service import Service
+loaded = load_config(sys.argv[1], ["duration_s=0.001"])
+with Service(loaded) as service:
+    service.run()
+print(sorted(m for m in ("can", "cantools", "canopen", "drivers.can.bus", "drivers.can.protocol") if m in sys.modules))
+import drivers.can
+assert sorted(drivers.can.__all__) == sorted(drivers.can._SOURCES)
+assert all(getattr(drivers.can, name) is not None for name in drivers.can.__all__)
+print(sorted(m for m in ("can", "cantools") if m in sys.modules))
+"""
+    done = subprocess.run([sys.executable, "-c", script, str(ROOT / "configs" / "sim_mva.yaml")],
+                          capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout.splitlines() == ["[]", "['can', 'cantools']"], done.stdout + done.stderr
+    loaded = load_config(ROOT / "configs" / "vcan_mva.yaml")
+    assert [t.name for t in loaded.transport_classes] == ["can"]

@@ -4,14 +4,18 @@ that can have them, the retreat clears the heart, the buses are not overloaded."
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pydantic import BaseModel
 
-from drivers.can.busload import BusLoad
 from drivers.transport import Network, Transport
 from drivers.errors import BackendNotFoundError
 from drivers.registry import get_backend
 from teleop.config.issues import ConfigIssue
 from teleop.config.schema import BackendSection, RunConfig
+
+if TYPE_CHECKING:  # python-can and cantools, which a configuration without a bus does not import
+    from drivers.can.busload import BusLoad
 
 #: a bus above this worst-case utilization validates with a warning; above 1.0 it is refused
 BUS_LOAD_WARNING = 0.70

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
-from drivers.can.busload import BusLoad
+if TYPE_CHECKING:  # python-can and cantools, which a configuration without a bus does not import
+    from drivers.can.busload import BusLoad
 
 
 @dataclass(frozen=True)

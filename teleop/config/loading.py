@@ -12,19 +12,21 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from drivers.can.busload import BusLoad
 from drivers.config import refused_values
 from drivers.errors import BackendNotFoundError
 from drivers.registry import get_backend
 from teleop.config import checks
-from drivers.transport import Network, Transport, transport_classes
+from drivers.transport import Network, Transport, transports_for
 from teleop.config.issues import ConfigError, ConfigIssue, issues_from
 from teleop.config.schema import BackendSection, RunConfig
+
+if TYPE_CHECKING:  # python-can and cantools, which a configuration without a bus does not import
+    from drivers.can.busload import BusLoad
 
 #: how many ``extends:`` bases may nest
 MAX_EXTENDS_DEPTH = 8
@@ -62,7 +64,7 @@ def network_of(run: RunConfig, devices: dict[str, BaseModel], simulated: dict[st
 
 
 def used_transports(devices: dict[str, BaseModel]) -> list[type[Transport]]:
-    return [t for t in transport_classes() if any(t.carries(config) for config in devices.values())]
+    return transports_for(list(devices.values()))
 
 
 def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

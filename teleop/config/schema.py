@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.can.bus import BusConfig
+from drivers.can.bus_config import BusConfig
 from drivers.config import STRICT_CONFIG
 from drivers.faults import FaultSpec
 from teleop.impedance import Impedance, derive
