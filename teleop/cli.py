@@ -621,7 +621,8 @@ def _recorded_metrics(service: Any) -> Any:
     run = service.run_config
     if not run.telemetry.enabled:
         return None
-    return RecordedMetrics(service.telemetry_columns(), run.controller.force_scale, run.controller.axis)
+    return RecordedMetrics(service.telemetry_columns(), run.controller.force_scale, run.controller.axis,
+                           **_heart_of(service.loaded))
 
 
 def _check_telemetry_space(service: Any, out: Path) -> None:
@@ -751,15 +752,13 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
         print(f"{telemetry.parent}: no {telemetry.name} to report on", file=sys.stderr)
         return None
     controller = loaded.run.controller
-    heart = getattr(loaded.world, "heart", None)
-    given = dict(heart_frequency_rad_s=getattr(heart, "frequency_rad_s", None),
-                 heart_amplitude_m=getattr(heart, "amplitude_m", None), wall_s=record.get("wall_s"))
+    given = dict(**_heart_of(loaded), wall_s=record.get("wall_s"))
     # In blocks, in memory that does not grow with the length of the run, and always so: `teleop
     # report` then reproduces a run's metrics to the last digit, plots or not. The blocks of the
     # telemetry kept in memory are the file's (teleop.telemetry.MemoryTelemetryWriter), and so are
     # those taken as the file was written (teleop.analysis.RecordedMetrics): the same metrics.
     metrics: dict[str, Any] = dict(
-        recorded.finish(telemetry, **given) if recorded is not None and n_rows is None else
+        recorded.finish(telemetry, record.get("wall_s")) if recorded is not None and n_rows is None else
         analysis.metrics_of_file(telemetry, controller.force_scale, controller.axis, n_rows=n_rows, **given)
         if memory is None else
         analysis.metrics_of_blocks(memory.columns, memory.blocks, controller.force_scale, controller.axis,
@@ -779,6 +778,13 @@ def _report(out: Path, telemetry: Path, loaded: Any, record: dict[str, Any], plo
         plotting.plot_positions(table, controller.force_scale, controller.axis, out / "positions.png")
         plotting.plot_forces(table, controller.force_scale, controller.axis, out / "forces.png")
     return metrics
+
+
+def _heart_of(loaded: Any) -> dict[str, float | None]:
+    """The simulated heart's frequency and amplitude, for the metrics (None without one)."""
+    heart = getattr(loaded.world, "heart", None)
+    return {"heart_frequency_rad_s": getattr(heart, "frequency_rad_s", None),
+            "heart_amplitude_m": getattr(heart, "amplitude_m", None)}
 
 
 def cmd_study(args: argparse.Namespace) -> int:

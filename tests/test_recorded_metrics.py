@@ -21,9 +21,6 @@ from teleop.telemetry import TelemetryWriter
 from test_analysis import KF, synthetic_run
 from test_telemetry_memory import BASE, GIVEN, record
 
-RUN_GIVEN = {key: GIVEN[key] for key in ("heart_frequency_rad_s", "heart_amplitude_m", "wall_s")}
-
-
 def assert_same_bits(a: dict[str, float | int], b: dict[str, float | int]) -> None:
     assert list(a) == list(b)
     for key, value in a.items():
@@ -34,10 +31,10 @@ def recorded_and_read(table: dict[str, np.ndarray], path: Path, writer_rows: int
                       columns: list[str] | None = None) -> tuple[dict[str, float | int], dict[str, float | int]]:
     """(the metrics taken as the rows were written, those of the file read back)."""
     names = list(table) if columns is None else columns
-    recorded = analysis.RecordedMetrics(names, KF)
+    recorded = analysis.RecordedMetrics(names, KF, "x", GIVEN["heart_frequency_rad_s"], GIVEN["heart_amplitude_m"])
     record(TelemetryWriter(path, names, writer_rows, recorded.add_rows), table)
     assert recorded.complete(len(table["time_s"]))
-    return recorded.finish(path, **RUN_GIVEN), analysis.metrics_of_file(path, KF, **RUN_GIVEN)
+    return recorded.finish(path, GIVEN["wall_s"]), analysis.metrics_of_file(path, KF, **GIVEN)
 
 
 @pytest.mark.parametrize("block_bytes, writer_rows", [(1 << 24, 4096), (1 << 16, 4096), (3000, 7), (1 << 16, 100_000)])
@@ -73,6 +70,33 @@ def test_whatever_the_sizes_and_the_contacts(tmp_path_factory: pytest.TempPathFa
     finally:
         analysis.loading.BLOCK_BYTES = original
     assert_same_bits(recorded, from_file)
+
+
+def test_the_firm_contacts_spectra_are_taken_when_it_ends(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """While the rows are recorded: finish() then computes none (the synthetic run's firm contact
+    ends before the run does), and its metrics are still the file's, bit for bit."""
+    from teleop.analysis import streaming
+
+    calls: list[int] = []
+    real = streaming.analyze_spectra
+
+    def counted(window: dict[str, np.ndarray], *args: object, **kwargs: object) -> object:
+        calls.append(len(window["time_s"]))
+        return real(window, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(streaming, "analyze_spectra", counted)
+    table = synthetic_run(n_seconds=20.0)
+    path = tmp_path / "telemetry.csv"
+    recorded = analysis.RecordedMetrics(list(table), KF, "x", GIVEN["heart_frequency_rad_s"], GIVEN["heart_amplitude_m"])
+    record(TelemetryWriter(path, list(table), 4096, recorded.add_rows), table)
+    assert recorded.complete(len(table["time_s"]))
+    taken = len(calls)
+    assert taken >= 1  # one per contact run that was the longest so far when it ended
+    metrics = recorded.finish(path, GIVEN["wall_s"])
+    assert len(calls) == taken
+    from_file = analysis.metrics_of_file(path, KF, **GIVEN)
+    assert_same_bits(metrics, from_file)
+    assert calls[-1] == round(from_file["firm_contact_s"] / (table["time_s"][1] - table["time_s"][0]))
 
 
 def test_rows_of_another_width_fail_the_recorded_metrics_only(tmp_path: Path) -> None:

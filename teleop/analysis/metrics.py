@@ -152,16 +152,21 @@ class RecordedMetrics:
     :func:`metrics_of_file` of that file, to the last bit: the rows are regrouped into the blocks
     :func:`telemetry_blocks` cuts (:func:`block_rows` rows each), and the file holds every double
     exactly. Memory does not grow with the run (:func:`metrics_of_blocks`; a block of rows is
-    pending at most). Where the metrics read rows a second time (a firm-contact run chosen only
+    pending at most). The firm contact's spectra are taken when each longest contact run ends, on
+    the writer's thread (``MetricsAccumulator.spectra_ahead``). Where the metrics read rows a second time (a firm-contact run chosen only
     with the final sample period, a span of several contacts), :meth:`finish` reads them from the
     file. A failure here only marks the metrics :attr:`failed`; the caller then takes them from
     the file (where the same failure is raised where it can be seen)."""
 
-    def __init__(self, names: Sequence[str], force_scale: float, axis: str = "x") -> None:
+    def __init__(self, names: Sequence[str], force_scale: float, axis: str = "x",
+                 heart_frequency_rad_s: float | None = None, heart_amplitude_m: float | None = None) -> None:
         if "time_s" not in names:
             raise ValueError("the telemetry has no time_s column")
         self.names = list(names)
+        self.heart = (heart_frequency_rad_s, heart_amplitude_m)
         self.accumulator = MetricsAccumulator(self.names, force_scale, axis)
+        # the firm contact's spectra, the longest part of the metrics, while the loop runs
+        self.accumulator.spectra_ahead(*self.heart)
         self.rows = 0  # rows taken so far
         self.failed = False
         self._block_rows = block_rows(len(self.names))
@@ -204,8 +209,7 @@ class RecordedMetrics:
         self._pending, self._pending_rows = [], 0
         return not self.failed and self.rows == rows
 
-    def finish(self, path: str | os.PathLike[str], heart_frequency_rad_s: float | None = None,
-               heart_amplitude_m: float | None = None, wall_s: float | None = None) -> dict[str, float | int]:
+    def finish(self, path: str | os.PathLike[str], wall_s: float | None = None) -> dict[str, float | int]:
         """:func:`metrics_of_file` of ``path``, the file the rows were written to (whole now), once
         :meth:`complete`."""
         if self.failed or self._pending_rows:
@@ -214,7 +218,7 @@ class RecordedMetrics:
         def blocks(columns: Sequence[str], rows: int | None, first_row: int) -> Iterator[dict[str, np.ndarray]]:
             return telemetry_blocks(path, columns, n_rows=rows, first_row=first_row)
 
-        return _finish(self.accumulator, blocks, heart_frequency_rad_s, heart_amplitude_m, wall_s, None)
+        return _finish(self.accumulator, blocks, *self.heart, wall_s, None)
 
 
 @functools.lru_cache(maxsize=2)

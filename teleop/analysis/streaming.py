@@ -110,6 +110,17 @@ class _ContactRun:
         return float(self.stop - self.start) * (period if math.isfinite(period) and period > 0 else 1.0)
 
 
+@dataclass
+class _SpectraAhead:
+    """The firm-contact spectra of ``run``, taken when it ended (``MetricsAccumulator.spectra_ahead``)."""
+
+    run: _ContactRun
+    columns: list[str]
+    heart: tuple[float | None, float | None]
+    window: dict[str, np.ndarray]
+    spectra: Any
+
+
 class _Steps:
     """The steps of ``time_s`` seen so far, one count per distinct step (a recording's steps take a
     handful of values), for their median: :func:`sample_period` over blocks."""
@@ -200,6 +211,8 @@ class MetricsAccumulator:
         self._cycles: list[tuple[float, float]] = []  # (cycle, time) of the first and last row with both finite
         self._cycle_rows = 0
         self._final_time_s = math.nan
+        self._heart_ahead: tuple[float | None, float | None] | None = None  # spectra_ahead's
+        self._ahead: _SpectraAhead | None = None
 
     @property
     def period(self) -> float:
@@ -291,6 +304,7 @@ class MetricsAccumulator:
         unit = period if math.isfinite(period) and period > 0 else 1.0
         if self._best is None or run.length(period) > self._best.length(period) + 1e-6 * unit:
             self._best, self._best_rows = run, self._open_rows
+            self._take_spectra_ahead()
         self._open, self._open_rows = None, []
 
     def _firm(self) -> _ContactRun | None:
@@ -302,6 +316,36 @@ class MetricsAccumulator:
             if best is None or run.length(period) > best.length(period) + 1e-6 * unit:
                 best = run
         return best
+
+    def _heart_name(self) -> str | None:
+        """The heart's column the contact metrics read (the measured one, else the true one)."""
+        return next((name for name in ("heart_position_m", "truth_heart_position_m") if self._column(name)), None)
+
+    def _window_columns(self, heart_name: str | None) -> list[str]:
+        return [name for name in self.window_columns
+                if name not in ("heart_position_m", "truth_heart_position_m") or name == heart_name]
+
+    def _best_window(self, columns: list[str]) -> dict[str, np.ndarray]:
+        """The rows of the longest contact run so far."""
+        return {name: np.concatenate([part[name] for part in self._best_rows]) for name in columns}
+
+    def spectra_ahead(self, heart_frequency_rad_s: float | None, heart_amplitude_m: float | None) -> None:
+        """Take the firm-contact spectra of every contact run that is the longest so far when it
+        ends, so that :meth:`finish` finds them ready if it is the firm one (``RecordedMetrics``:
+        on the telemetry writer's thread, while the loop runs; the same computation on the same
+        rows, so the same bits, and :meth:`finish` takes them only if the run, its columns and
+        the heart are still those)."""
+        self._heart_ahead = (heart_frequency_rad_s, heart_amplitude_m)
+
+    def _take_spectra_ahead(self) -> None:
+        run = self._best
+        if self._heart_ahead is None or run is None:
+            return
+        columns = self._window_columns(self._heart_name())
+        window = self._best_window(columns)
+        spectra = analyze_spectra(window, self.kf, self.axis, *self._heart_ahead, interval=(0, run.stop - run.start),
+                                  cross_checks=False)
+        self._ahead = _SpectraAhead(run, columns, self._heart_ahead, window, spectra)
 
     def _column(self, name: str) -> bool:
         """Whether ``column(table, name)`` would be an array (present, and not all NaN)."""
@@ -315,6 +359,7 @@ class MetricsAccumulator:
         ``span_amplitude(start, stop, f_hz)``: ``fh_heart_amplitude_n`` over rows ``start..stop-1``
         when they are more than the firm window."""
         nan = math.nan
+        self._heart_ahead = None  # what is not ready now is taken below
         if self._open is not None:
             self._close()
         kf = self.kf
@@ -322,18 +367,23 @@ class MetricsAccumulator:
         firm = self._firm()
         start, stop = (firm.start, firm.stop) if firm is not None else (0, 0)
         has_contact = stop > start
-        heart_name = next((name for name in ("heart_position_m", "truth_heart_position_m") if self._column(name)), None)
-        window_columns = [name for name in self.window_columns
-                          if name not in ("heart_position_m", "truth_heart_position_m") or name == heart_name]
-        if firm is None:
-            window = {name: np.empty(0) for name in window_columns}
-        elif firm is self._best:
-            window = {name: np.concatenate([part[name] for part in self._best_rows]) for name in window_columns}
-        else:  # a run judged longest before the final sample period was known was not: read the firm one
-            window = rows(start, stop, window_columns)
+        heart_name = self._heart_name()
+        window_columns = self._window_columns(heart_name)
+        ahead = self._ahead
+        self._ahead = None
+        if ahead is not None and ahead.run is firm and ahead.columns == window_columns and ahead.heart == (
+                heart_frequency_rad_s, heart_amplitude_m):
+            window, spec = ahead.window, ahead.spectra  # taken when the run ended, from the same rows
+        else:
+            if firm is None:
+                window = {name: np.empty(0) for name in window_columns}
+            elif firm is self._best:
+                window = self._best_window(window_columns)
+            else:  # a run judged longest before the final sample period was known was not: read the firm one
+                window = rows(start, stop, window_columns)
+            spec = analyze_spectra(window, kf, self.axis, heart_frequency_rad_s, heart_amplitude_m,
+                                   interval=(0, stop - start), cross_checks=False)
         self._best_rows = []
-        spec = analyze_spectra(window, kf, self.axis, heart_frequency_rad_s, heart_amplitude_m,
-                               interval=(0, stop - start), cross_checks=False)
 
         xs = window.get(self.slave_position) if self._column(self.slave_position) else None
         xm = window.get(self.master_position) if self._column(self.master_position) else None
