@@ -10,12 +10,13 @@ SIGINT, 143 by SIGTERM (devices are shut down and the telemetry flushed first).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
@@ -41,6 +42,33 @@ def main(argv: list[str] | None = None) -> int:
     if stale:
         print(f"teleop: {stale_message(stale)}", file=sys.stderr)
         return EXIT_RUNTIME
+    # A run makes its objects once (the imports, the configuration, the devices) and no reference
+    # cycles in its loop: the cyclic collector's passes over the growing heap while it imports and
+    # builds cost 0.1 s of a run's start and find nothing to free. Paused for a run (the loop
+    # pauses it anyway), restored after. Not for the longer-lived commands (a sweep, a study).
+    collecting = gc.isenabled()
+    if args.handler is cmd_run:
+        gc.disable()
+    try:
+        return _handle(args)
+    finally:
+        if collecting:
+            gc.enable()
+
+
+def console_main() -> NoReturn:
+    """The ``teleop`` program (and ``python -m teleop.cli``): :func:`main`, then the interpreter's
+    exit, which tears down every module and collects what is left. Everything the process made
+    is frozen first (``gc.freeze``): the last collections then skip it, which saves 0.1-0.3 s of
+    a run's exit (numpy's, polars', pydantic's objects) and frees nothing that matters (the
+    process ends; every file was closed, and objects not in cycles are freed as before)."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
+def _handle(args: argparse.Namespace) -> int:
+    """Run the chosen command; its errors as the exit statuses :func:`main` documents."""
     from teleop.config import ConfigError
     from teleop.results import ResultsError
 
@@ -914,4 +942,4 @@ def _progress_bar(name: str) -> Any:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
