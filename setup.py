@@ -33,6 +33,22 @@ COMPILED_SOURCES = NATIVE["COMPILED_SOURCES"]
 GROUP = "teleop_native"  # the shared library of the compiled group: teleop_native__mypyc.*.so
 
 
+PACKAGES = ("drivers", "sim_backends", "teleop")
+
+
+def _byte_compile_sources() -> None:
+    """An editable install runs the sources where they are, and Python compiles each one it
+    imports to bytecode and caches that beside it (``__pycache__``) on first use, unless the
+    environment says not to write it (``PYTHONDONTWRITEBYTECODE``, common in containers): then
+    every process compiles the sources it imports again, 0.2-0.3 s of a run's start. Compiled
+    here once, as pip does for the files of a wheel it installs; a source edited later is
+    compiled again at import (the cache records the source's time and size)."""
+    import compileall
+
+    for package in PACKAGES:
+        compileall.compile_dir(str(HERE / package), quiet=1)
+
+
 def _reason(error: Exception) -> str:
     """Why the compile failed, in a line."""
     wrapped = error.args[0] if error.args else None
@@ -68,6 +84,8 @@ class BuildExtOrFallBack(build_ext):
             print(f"WARNING (beating-heart-teleop): {NATIVE['fallback_message'](reason)}", file=sys.stderr)
         else:
             self._record("compiled")
+        if inplace:  # an editable install
+            _byte_compile_sources()
 
     def _record(self, build: str, error: str | None = None) -> None:
         # where this build puts the package teleop: the sources (editable) or build_lib (a wheel)
@@ -79,6 +97,7 @@ if os.environ.get("TELEOP_PURE_PYTHON") == "1":
     for extension in [HERE / source.replace(".py", suffix) for source in COMPILED_SOURCES] + [HERE / f"{GROUP}__mypyc{suffix}"]:
         extension.unlink(missing_ok=True)
     NATIVE["write_build_record"](HERE / "teleop", "pure")
+    _byte_compile_sources()
     setup()
 else:
     from mypyc.build import mypycify
