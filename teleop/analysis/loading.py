@@ -22,6 +22,11 @@ import numpy as np
 #: at a time: memory for a block or two, whatever the file's length.
 BLOCK_BYTES = 1 << 24
 
+#: The most of a CSV file's text parsed at a time (:func:`telemetry_blocks`; the blocks it gives
+#: are cut by rows all the same). A piece's text, its copies and the parser's buffers take several
+#: times its size: 16 MB pieces cost 70-80 MB more at the peak than 1 MB ones, for the same time.
+CSV_PIECE_BYTES = 1 << 20
+
 
 def block_rows(width: int, block_bytes: int | None = None) -> int:
     """Rows of a block of a table of ``width`` columns (all of the source's, not only those read):
@@ -131,13 +136,14 @@ def _rows_of(part: dict[str, np.ndarray]) -> int:
 def _csv_parts(path: str | os.PathLike[str], names: list[str], columns: Sequence[str] | None,
                n_rows: int | None, first_row: int,
                block_bytes: int | None) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    """The rows of a CSV file, parsed a piece of ``block_bytes`` of the file at a time (whole lines)."""
+    """The rows of a CSV file, parsed a piece of ``block_bytes`` (at most :data:`CSV_PIECE_BYTES`)
+    of the file at a time (whole lines)."""
     import polars as pl
 
     wanted = names if columns is None else [name for name in names if name in set(columns)]
     positions = [names.index(name) for name in wanted]  # a header-less read selects by position
     schema = dict.fromkeys(names, pl.Float64)
-    block_bytes = BLOCK_BYTES if block_bytes is None else block_bytes
+    block_bytes = min(BLOCK_BYTES if block_bytes is None else block_bytes, CSV_PIECE_BYTES)
     skip = first_row
     left = None if n_rows is None else max(0, n_rows - first_row)
     with open(path, "rb") as fh:

@@ -341,8 +341,11 @@ class MetricsAccumulator:
         run = self._best
         if self._heart_ahead is None or run is None:
             return
+        # the run's rows joined once, and kept so (not a second copy beside their parts)
+        whole = self._best_window(self.window_columns)
+        self._best_rows = [whole]
         columns = self._window_columns(self._heart_name())
-        window = self._best_window(columns)
+        window = {name: whole[name] for name in columns}
         spectra = analyze_spectra(window, self.kf, self.axis, *self._heart_ahead, interval=(0, run.stop - run.start),
                                   cross_checks=False)
         self._ahead = _SpectraAhead(run, columns, self._heart_ahead, window, spectra)
