@@ -22,12 +22,15 @@ import socket
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
-import can
 from pydantic import BaseModel, Field
 
 from drivers.config import STRICT_CONFIG
+
+if TYPE_CHECKING:  # a bus's configuration (drivers.can.bus_config) imports this module without python-can
+    import can
 
 #: python-can-remote's own default port (``can_remote.DEFAULT_PORT``)
 DEFAULT_REMOTE_PORT = 54701
@@ -140,6 +143,8 @@ def close_remote(bus: can.BusABC) -> None:
     time limit, so a rig that is stopped but not gone (SIGSTOP, a hung machine) would hang the host's
     shutdown, which must go on to deactivate everything else.
     """
+    import can
+
     protocol = getattr(bus, "remote_protocol", None)
     sock = getattr(bus, "socket", None)
     try:
