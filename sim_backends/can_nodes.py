@@ -60,21 +60,20 @@ import random
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import can
-from pydantic import BaseModel, Field, field_validator
 
 from drivers import DeviceState, Firmware, ForceSensor, Health, MotionTracker, Robot, RobotCommand, RobotState
 from drivers.can import catalog
 from drivers.can.bus import BusConfig, CanPort
 from drivers.can.e2e import CounterSource, E2EChecker, RxStatus
 from drivers.can.link import NODE_STATES
-from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSpec, Protocol, default_protocol
-from drivers.config import STRICT_CONFIG
+from drivers.can.protocol import DecodedFrame, FrameSpec, Protocol, default_protocol
 from drivers.device import Device
 from drivers.errors import DeviceError, MissingResourceError
 from drivers.faults import FaultSpec
+from sim_backends.config import FirmwareNodeConfig, SimFirmwareConfig  # noqa: F401 - re-exported: the firmware's configuration
 from sim_backends.robot import SimRobot
 
 NodeHandler = Callable[[DecodedFrame], None]
@@ -378,9 +377,15 @@ class RobotNode(SimNode):
         profile: str | None = None,
         command_timeout_s: float | Literal["robot"] | None = "robot",
         quick_stop_deceleration_m_s2: float | Literal["robot"] = "robot",
-        **kwargs: Any,
+        protocol: Protocol | None = None,
+        clock: Callable[[], float] | None = None,
+        heartbeat_period_s: float = 0.1,
+        faults: Sequence[FaultSpec] = (),
+        seed: int = 0,
     ) -> None:
-        super().__init__(robot, bus, node_id, **kwargs)
+        # SimNode's keywords spelled out, not forwarded as **kwargs: mypyc's compiled super().__init__
+        # call passes a **kwargs dict as the first keyword argument
+        super().__init__(robot, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
         self.robot = robot
         self.profile = profile or robot_profile(robot)
         self._states = [self.protocol.spec(catalog.state_frame(a, self.layout)) for a in robot.axis_names]
@@ -498,8 +503,19 @@ class RobotNode(SimNode):
 class ForceSensorNode(SimNode):
     """A force sensor's node: publishes the wrench frame(s) on SYNC; answers ``SensorTare`` with ``Bias``."""
 
-    def __init__(self, sensor: ForceSensor, bus: CanPort | BusConfig, node_id: int, **kwargs: Any) -> None:
-        super().__init__(sensor, bus, node_id, **kwargs)
+    def __init__(
+        self,
+        sensor: ForceSensor,
+        bus: CanPort | BusConfig,
+        node_id: int,
+        *,
+        protocol: Protocol | None = None,
+        clock: Callable[[], float] | None = None,
+        heartbeat_period_s: float = 0.1,
+        faults: Sequence[FaultSpec] = (),
+        seed: int = 0,
+    ) -> None:
+        super().__init__(sensor, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
         self.sensor = sensor
         self._wrench = [self.protocol.spec(n) for n in catalog.wrench_frames(self.layout)]
         self._bias = [self.protocol.spec(n) for n in catalog.bias_frames(self.layout)]
@@ -526,8 +542,19 @@ class ForceSensorNode(SimNode):
 class TrackerNode(SimNode):
     """A motion tracker's node: publishes ``TrackerPosition_<axis>`` per axis on SYNC."""
 
-    def __init__(self, tracker: MotionTracker, bus: CanPort | BusConfig, node_id: int, **kwargs: Any) -> None:
-        super().__init__(tracker, bus, node_id, **kwargs)
+    def __init__(
+        self,
+        tracker: MotionTracker,
+        bus: CanPort | BusConfig,
+        node_id: int,
+        *,
+        protocol: Protocol | None = None,
+        clock: Callable[[], float] | None = None,
+        heartbeat_period_s: float = 0.1,
+        faults: Sequence[FaultSpec] = (),
+        seed: int = 0,
+    ) -> None:
+        super().__init__(tracker, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
         self.tracker = tracker
         self._positions = [self.protocol.spec(catalog.tracker_frame(a, self.layout)) for a in tracker.axis_names]
 
@@ -610,35 +637,6 @@ class SimFirmware:
 
 
 # ------------------------------------------------------------------------------------------------
-class FirmwareNodeConfig(BaseModel):
-    """One node: which simulated device it puts on which bus, at which node id."""
-
-    model_config = STRICT_CONFIG
-    device: str = Field(description="a simulated device, by name, in resources['simulated_devices']")
-    bus: str = Field(description="a bus, by name, in resources['bus_configs']")
-    node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX)
-    profile: Literal["phantom", "quanser"] | None = Field(None, description="robots: the command profile; null: from the robot")
-    heartbeat_period_s: float = Field(0.1, gt=0.0)
-    command_timeout_s: float | Literal["robot"] | None = Field(
-        "robot", description="robots: the firmware's command watchdog (s); 'robot': the simulated robot's own; null: off")
-    quick_stop_deceleration_m_s2: float | Literal["robot"] = Field(
-        "robot", description="robots: the quick stop after a command timeout; 'robot': the simulated robot's own")
-
-    @field_validator("command_timeout_s", "quick_stop_deceleration_m_s2")
-    @classmethod
-    def _positive(cls, value: float | str | None) -> float | str | None:
-        if isinstance(value, float) and not value > 0.0:
-            raise ValueError(f"must be > 0, got {value}")
-        return value
-    faults: list[FaultSpec] = Field(default_factory=list, description="injected frame and node faults (drivers.faults)")
-    seed: int = Field(0, description="seeds the draws of the probabilistic faults")
-
-
-class SimFirmwareConfig(BaseModel):
-    model_config = STRICT_CONFIG
-    nodes: list[FirmwareNodeConfig] = Field(min_length=1)
-
-
 def behind_bus_resources(name: str, resources: Mapping[str, Any]) -> tuple[Mapping[str, Device], Mapping[str, BusConfig]]:
     """What a firmware backend is built from: the simulated devices it runs and the buses by name."""
     devices = resources.get("simulated_devices")
@@ -656,7 +654,7 @@ class SimFirmwareBackend(Firmware):
     ``poll`` runs every node once, ``shutdown`` takes the nodes off the buses and shuts the devices down.
     """
 
-    Config = SimFirmwareConfig
+    Config: ClassVar[type[SimFirmwareConfig]] = SimFirmwareConfig
 
     def __init__(self, name: str, config: SimFirmwareConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)

@@ -16,7 +16,9 @@ import numpy as np
 
 from pydantic import BaseModel, Field, field_validator, model_validator
 
+from drivers.can.catalog import NODE_ID_MAX, NODE_ID_MIN
 from drivers.config import STRICT_CONFIG
+from drivers.faults import FaultSpec
 from drivers.presets import ROBOT_PRESETS, SENSOR_PRESETS
 
 
@@ -339,3 +341,34 @@ class ATIGammaConfig(ForceSensorConfig):
 class HeartTrackerConfig(BaseModel):
     model_config = STRICT_CONFIG
     resolution_m: float = Field(1e-6, gt=0.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# sim.can_firmware (sim_backends.can_nodes): the simulated CAN nodes
+class FirmwareNodeConfig(BaseModel):
+    """One node: which simulated device it puts on which bus, at which node id."""
+
+    model_config = STRICT_CONFIG
+    device: str = Field(description="a simulated device, by name, in resources['simulated_devices']")
+    bus: str = Field(description="a bus, by name, in resources['bus_configs']")
+    node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX)
+    profile: Literal["phantom", "quanser"] | None = Field(None, description="robots: the command profile; null: from the robot")
+    heartbeat_period_s: float = Field(0.1, gt=0.0)
+    command_timeout_s: float | Literal["robot"] | None = Field(
+        "robot", description="robots: the firmware's command watchdog (s); 'robot': the simulated robot's own; null: off")
+    quick_stop_deceleration_m_s2: float | Literal["robot"] = Field(
+        "robot", description="robots: the quick stop after a command timeout; 'robot': the simulated robot's own")
+
+    @field_validator("command_timeout_s", "quick_stop_deceleration_m_s2")
+    @classmethod
+    def _positive(cls, value: float | str | None) -> float | str | None:
+        if isinstance(value, float) and not value > 0.0:
+            raise ValueError(f"must be > 0, got {value}")
+        return value
+    faults: list[FaultSpec] = Field(default_factory=list, description="injected frame and node faults (drivers.faults)")
+    seed: int = Field(0, description="seeds the draws of the probabilistic faults")
+
+
+class SimFirmwareConfig(BaseModel):
+    model_config = STRICT_CONFIG
+    nodes: list[FirmwareNodeConfig] = Field(min_length=1)

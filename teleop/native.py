@@ -32,6 +32,11 @@ COMPILED_SOURCES = (
     "drivers/interfaces.py",
     "drivers/can/codec.py",
     "drivers/can/e2e.py",
+    "drivers/can/bus.py",
+    "drivers/can/protocol.py",
+    "drivers/can/link.py",
+    "drivers/can/master.py",
+    "drivers/can/proxies.py",
     "teleop/loop.py",
     "teleop/controller.py",
     "teleop/impedance.py",
@@ -51,6 +56,7 @@ COMPILED_SOURCES = (
     "sim_backends/tissue.py",
     "sim_backends/world.py",
     "sim_backends/operator.py",
+    "sim_backends/can_nodes.py",
 )
 
 #: how much newer than its extension a source must be to count as edited since the build (a

@@ -26,6 +26,9 @@ from __future__ import annotations
 from typing import Literal
 
 Layout = Literal["classic", "fd"]
+
+#: the node ids a node-addressed frame can carry: the low 5 bits of its id, 0 excluded
+NODE_ID_MIN, NODE_ID_MAX = 1, 31
 LAYOUTS: tuple[Layout, ...] = ("classic", "fd")
 
 #: robot profile -> (command frame stem, axes it has frames for, effort unit of its command frames)

@@ -37,13 +37,12 @@ from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import can
-from pydantic import BaseModel, Field
 
 from drivers.can.bus import BusConfig, CanPort
 from drivers.can.catalog import Layout
+from drivers.can.config import CanDeviceConfig  # noqa: F401 - re-exported: the keys every CAN proxy takes
 from drivers.can.e2e import CounterSource, E2EChecker, RxStatus
-from drivers.can.protocol import NODE_ID_MAX, NODE_ID_MIN, DecodedFrame, FrameSpec, Protocol, default_protocol
-from drivers.config import STRICT_CONFIG
+from drivers.can.protocol import DecodedFrame, FrameSpec, Protocol, default_protocol
 from drivers.device import Device
 from drivers.errors import MissingResourceError
 from drivers.interfaces import Simulator
@@ -53,15 +52,6 @@ FrameHandler = Callable[[DecodedFrame, float], None]
 #: Heartbeat NodeState codes (the DBC's value table): the lifecycle state of the device behind a node
 NODE_STATES = ("unconfigured", "inactive", "active", "finalized", "error")
 NODE_STATE_ERROR = NODE_STATES.index("error")
-
-
-class CanDeviceConfig(BaseModel):
-    """Keys every CAN proxy accepts."""
-
-    model_config = STRICT_CONFIG
-    bus: BusConfig | str = Field(description="a bus of its own, or the name of a shared one in resources['can_buses']")
-    node_id: int = Field(ge=NODE_ID_MIN, le=NODE_ID_MAX, description="added to each frame's base id")
-    staleness_limit_s: float = Field(0.01, gt=0.0, description="data older than this are stale: counted, and a fault")
 
 
 def device_clock(resources: Mapping[str, Any]) -> tuple[Callable[[], float], bool]:

@@ -38,11 +38,11 @@ import cantools
 from cantools.database.can import Database, Message, Signal
 
 from drivers.can.bus import Frame, new_frame
+from drivers.can.catalog import NODE_ID_MAX, NODE_ID_MIN  # noqa: F401 - re-exported
 from drivers.can.codec import IDENTITY, LINEAR, LINEAR_INTEGER, CodecError, FrameCodec, SignalLayout
 from drivers.can.e2e import e2e_crc
 
 DBC_PATH = Path(__file__).with_name("teleop.dbc")
-NODE_ID_MIN, NODE_ID_MAX = 1, 31
 NODE_MASK = 0x1F
 E2E_SIGNALS = ("E2E_CRC", "E2E_Counter")
 

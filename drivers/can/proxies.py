@@ -23,20 +23,23 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, Literal
-
-from pydantic import Field, model_validator
+from typing import Any, ClassVar
 
 from drivers.can import catalog
 from drivers.can.bus import CanPort
-from drivers.can.link import CanDeviceConfig, CanLink
+from drivers.can.config import (  # noqa: F401 - re-exported: the proxies' configuration
+    CanForceSensorConfig,
+    CanHeartTrackerConfig,
+    CanRobotConfig,
+    Six,
+)
+from drivers.can.link import CanLink
 from drivers.can.protocol import DecodedFrame, FrameSpec
 from drivers.errors import CommandError, DeviceError
 from drivers.interfaces import ForceSensor, MotionTracker, Robot
-from drivers.presets import ROBOT_PRESETS, SENSOR_PRESETS
+from drivers.presets import ROBOT_PRESETS
 from drivers.types import RobotCommand, RobotState, TrackedPosition, Wrench
 
-Six = tuple[float, float, float, float, float, float]
 
 def _check_in_range(device: str, spec_name: str, signal: str, limits: tuple[float, float], lo: float, hi: float) -> None:
     if lo < limits[0] or hi > limits[1]:
@@ -64,26 +67,10 @@ class _Parts:
 
 
 # ------------------------------------------------------------------------------------------------
-class CanRobotConfig(CanDeviceConfig):
-    profile: Literal["phantom", "quanser"] = Field(description="which command frames the node takes (their effort unit)")
-    axes: list[str] = Field(description="the robot's axes, as its node publishes them")
-    effort_limit: float | None = Field(None, gt=0.0, description="per axis, in the profile's effort unit; null: the profile's")
-    position_limits_m: list[tuple[float, float]] | None = Field(None, description="per axis; null: the profile's workspace")
-
-    @model_validator(mode="after")
-    def _axes(self) -> CanRobotConfig:
-        allowed = catalog.ROBOT_PROFILES[self.profile][1]
-        if not self.axes or len(set(self.axes)) != len(self.axes) or any(a not in allowed for a in self.axes):
-            raise ValueError(f"axes must be distinct axes among {allowed} for profile {self.profile!r}, got {self.axes}")
-        if self.position_limits_m is not None and len(self.position_limits_m) != len(self.axes):
-            raise ValueError(f"position_limits_m needs one (min, max) per axis ({len(self.axes)})")
-        return self
-
-
 class CanRobot(Robot):
     """A robot behind a CAN node: one state frame and one command frame per axis and cycle."""
 
-    Config = CanRobotConfig
+    Config: ClassVar[type[CanRobotConfig]] = CanRobotConfig
 
     def __init__(self, name: str, config: CanRobotConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)
@@ -188,27 +175,6 @@ class CanRobot(Robot):
 
 
 # ------------------------------------------------------------------------------------------------
-class CanForceSensorConfig(CanDeviceConfig):
-    model: Literal["jr3", "ati_gamma"] | None = Field(None, description="fill rated_range, resolution and sample_rate_hz")
-    rated_range: Six | None = None
-    resolution: Six | None = None
-    sample_rate_hz: float | None = Field(None, gt=0.0)
-    tare_timeout_s: float = Field(1.0, gt=0.0, description="how long tare() waits for the node's Bias reply")
-
-    @model_validator(mode="after")
-    def _preset(self) -> CanForceSensorConfig:
-        if self.model is not None:
-            preset = SENSOR_PRESETS[self.model]
-            rated, resolution, rate = preset.rated_range, preset.resolution, preset.sample_rate_hz
-            self.rated_range = self.rated_range or rated
-            self.resolution = self.resolution or resolution
-            self.sample_rate_hz = self.sample_rate_hz or rate
-        missing = [k for k in ("rated_range", "resolution", "sample_rate_hz") if getattr(self, k) is None]
-        if missing:
-            raise ValueError(f"give model (jr3, ati_gamma) or {', '.join(missing)}")
-        return self
-
-
 class CanForceSensor(ForceSensor):
     """A 6-axis force/torque sensor behind a CAN node.
 
@@ -219,7 +185,7 @@ class CanForceSensor(ForceSensor):
     (``sim_backends.can_nodes.SimFirmware.poll``); on hardware the node answers by itself.
     """
 
-    Config = CanForceSensorConfig
+    Config: ClassVar[type[CanForceSensorConfig]] = CanForceSensorConfig
 
     def __init__(self, name: str, config: CanForceSensorConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)
@@ -342,20 +308,10 @@ class CanForceSensor(ForceSensor):
 
 
 # ------------------------------------------------------------------------------------------------
-class CanHeartTrackerConfig(CanDeviceConfig):
-    axes: list[str] = Field(default_factory=lambda: ["x"], description="axes the tracker node publishes")
-
-    @model_validator(mode="after")
-    def _axes(self) -> CanHeartTrackerConfig:
-        if not self.axes or len(set(self.axes)) != len(self.axes) or any(a not in catalog.TRACKER_AXES for a in self.axes):
-            raise ValueError(f"axes must be distinct axes among {catalog.TRACKER_AXES}, got {self.axes}")
-        return self
-
-
 class CanHeartTracker(MotionTracker):
     """A motion tracker (the heart simulator's cam follower) behind a CAN node: one frame per axis and cycle."""
 
-    Config = CanHeartTrackerConfig
+    Config: ClassVar[type[CanHeartTrackerConfig]] = CanHeartTrackerConfig
 
     def __init__(self, name: str, config: CanHeartTrackerConfig, resources: dict[str, Any]) -> None:
         super().__init__(name)
