@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 import math
+import queue
+import threading
 import uuid
 
 import can
@@ -20,8 +22,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.can.bus import BusConfig, CanPort, Frame, VirtualPath, copy_message, new_frame, open_bus
-from drivers.can.codec import LINEAR, CodecError, FrameCodec, SignalLayout
+from drivers.can.bus import BusConfig, CanPort, Frame, VirtualPath, copy_message, new_frame, open_bus, put_unbounded
+from drivers.can.codec import LINEAR, CodecError, FrameCodec, SignalLayout, round_half_even
 from drivers.can.protocol import Protocol, check_codec, compile_codec, default_protocol
 
 P = default_protocol()
@@ -121,6 +123,23 @@ def test_a_non_finite_value_is_refused_naming_the_signal(value: float) -> None:
     spec = P.spec("RobotState_X_FD")
     with pytest.raises(ValueError, match=r"RobotState_X_FD\.Velocity = .* is not finite"):
         P.encode(spec, 1, {"Position": 0.0, "Velocity": value}, 0)
+
+
+@SETTINGS
+@given(st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                 st.integers(-2**60, 2**60).map(lambda n: n / 2),  # the ties
+                 st.sampled_from([0.49999999999999994, -0.49999999999999994, 2.0**52 + 1.5, -0.0])))
+def test_the_codecs_rounding_is_pythons_round(value: float) -> None:
+    rounded = round_half_even(value)
+    assert type(rounded) is int and rounded == round(value)
+
+
+@pytest.mark.parametrize("value, error", [(math.inf, OverflowError), (-math.inf, OverflowError), (math.nan, ValueError)])
+def test_the_codecs_rounding_refuses_what_round_refuses(value: float, error: type[Exception]) -> None:
+    with pytest.raises(error):
+        round(value)
+    with pytest.raises(error):
+        round_half_even(value)
 
 
 def test_a_raw_value_beyond_the_signals_bits_overflows_as_in_cantools() -> None:
@@ -276,6 +295,50 @@ def test_the_direct_path_is_not_taken_where_it_would_not_be_python_cans() -> Non
     finally:
         bounded.shutdown()
         filtered.shutdown()
+
+
+def test_the_direct_put_is_queue_put_for_an_unbounded_queue() -> None:
+    direct: queue.Queue[can.Message] = queue.Queue()
+    generic: queue.Queue[can.Message] = queue.Queue()
+    frames = _frames()
+    for frame in frames:
+        put_unbounded(direct, frame)
+        generic.put(frame)
+    assert list(direct.queue) == list(generic.queue) == frames
+    assert direct.unfinished_tasks == generic.unfinished_tasks == len(frames)
+
+
+def test_the_direct_path_wakes_a_reader_waiting_in_another_thread() -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}")
+    listener = open_bus(config)
+    got: list[can.Message | None] = []
+    reader = threading.Thread(target=lambda: got.append(listener.recv(10.0)))
+    try:
+        with CanPort.open(config, "a") as sender:
+            assert sender._virtual is not None  # noqa: SLF001 - the direct path
+            reader.start()
+            while not listener.queue.not_empty._waiters:  # noqa: SLF001 - until the reader waits in recv
+                threading.Event().wait(0.001)
+            sender.send(new_frame(0x10, bytearray(1), False))
+            reader.join(10.0)
+    finally:
+        listener.shutdown()
+    assert not reader.is_alive() and got and got[0] is not None and got[0].arbitration_id == 0x10
+
+
+def test_the_direct_path_puts_into_a_bounded_endpoint_as_python_can_does() -> None:
+    """A sender on the direct path, a listener with a bounded queue on the same channel: the listener
+    gets the frame through Queue.put (which waits while the queue is full)."""
+    channel = f"codec-{uuid.uuid4().hex}"
+    bounded = open_bus(_virtual(channel, rx_queue_size=2))
+    try:
+        with CanPort.open(_virtual(channel), "a") as sender:
+            assert sender._virtual is not None  # noqa: SLF001 - its own queue is unbounded
+            sender.send(new_frame(0x10, bytearray(1), False))
+        message = bounded.recv(0.0)
+        assert message is not None and message.arbitration_id == 0x10 and bounded.queue.unfinished_tasks == 1
+    finally:
+        bounded.shutdown()
 
 
 def test_a_closed_port_refuses_to_send_and_drain_as_python_can_does() -> None:

@@ -19,8 +19,9 @@ or receives is written, so ``python -m can.player`` can replay a run and cantool
 On python-can's virtual bus a port takes a shorter path than ``bus.send``/``bus.recv`` (which cost
 more per frame than everything else a frame goes through): ``VirtualPath`` does what
 ``VirtualBus.send`` does (a copy per receiving endpoint, stamped, into its queue) with a direct copy
-(``copy_message``) instead of ``copy.deepcopy``, and a drain takes every queued frame under one
-lock instead of one ``recv`` (a lock, a condition, a log call) per frame. The frames, their
+(``copy_message``) instead of ``copy.deepcopy`` and a direct append (``put_unbounded``) instead of
+``Queue.put``, and a drain takes every queued frame under one lock instead of one ``recv`` (a lock,
+a condition, a log call) per frame. The frames, their
 fields and their order are the same (tests/test_can_codec.py compares the two paths); a bus with
 filters, a bounded queue, or any other interface takes python-can's own path.
 """
@@ -108,6 +109,18 @@ def new_frame(arbitration_id: int, data: bytearray, is_fd: bool) -> Frame:
     return frame
 
 
+def put_unbounded(endpoint: queue.Queue[can.Message], message: can.Message) -> None:
+    """``endpoint.put(message)`` for an unbounded ``queue.Queue``, as ``Queue.put`` does it: append under
+    the queue's lock, count the unfinished task, wake one waiting reader. Without ``Queue.put``'s
+    Python-level condition calls (``with not_full``, ``notify``, ``_is_owned``), which cost more than
+    the rest of a frame's way through the compiled bus path; ``notify`` runs only if a reader waits."""
+    with endpoint.mutex:
+        endpoint.queue.append(message)
+        endpoint.unfinished_tasks += 1
+        if getattr(endpoint.not_empty, "_waiters", True):  # CPython's Condition keeps its waiters there
+            endpoint.not_empty.notify()
+
+
 class VirtualPath:
     """``send`` and ``drain`` on one python-can ``VirtualBus`` endpoint, as python-can does them, cheaper.
 
@@ -151,7 +164,10 @@ class VirtualPath:
             received.timestamp = timestamp
             received.channel = bus.channel_id
             received.is_rx = not is_own
-            endpoint.put(received)  # as VirtualBus.send: blocks only on a full bounded queue
+            if type(endpoint) is queue.Queue and not endpoint.maxsize:
+                put_unbounded(endpoint, received)
+            else:
+                endpoint.put(received)  # as VirtualBus.send: blocks only on a full bounded queue
 
     def take(self) -> list[can.Message] | None:
         """Every frame queued now (an empty list if none), or None if the bus filters (use ``recv``)."""

@@ -41,6 +41,17 @@ LINEAR = 2  # anything else: float arithmetic
 INTEGER_BITS_MAX = 53
 
 
+def round_half_even(value: float) -> int:
+    """``round(value)``: the nearest integer, ties to even; ``OverflowError`` for an infinity,
+    ``ValueError`` for NaN. Compiled, ``math.floor`` of a float is C, where ``round`` is a call of the
+    builtin (a tenth of a frame's encoding). ``value - low`` is exact: the fraction of a double."""
+    low = math.floor(value)
+    rest = value - low
+    if rest > 0.5 or (rest == 0.5 and low & 1):
+        return low + 1
+    return low
+
+
 class CodecError(ValueError):
     """A frame the compiled codec cannot encode the way cantools would."""
 
@@ -105,13 +116,13 @@ class SignalLayout:
         signal's bits cannot carry raises ``OverflowError``, as cantools does."""
         kind = self.kind
         if kind == IDENTITY:
-            raw = round(value)
+            raw = round_half_even(value)
         elif kind == LINEAR:
-            raw = round((value - self.offset) / self.scale)
+            raw = round_half_even((value - self.offset) / self.scale)
         else:  # cantools' LinearIntegerConversion: exact when the division is, else a float division
             shifted = value - self.int_offset
             quotient, remainder = divmod(shifted, self.int_scale)
-            raw = round(quotient) if remainder == 0 else round(shifted / self.int_scale)
+            raw = round_half_even(quotient) if remainder == 0 else round_half_even(shifted / self.int_scale)
         if raw < self.raw_min or raw > self.raw_max:
             raise OverflowError(f"signal {self.name}: raw value {raw} out of range {self.raw_min}..{self.raw_max}")
         return raw
