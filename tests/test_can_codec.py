@@ -257,7 +257,7 @@ def test_the_direct_path_delivers_what_python_cans_virtual_bus_delivers(own: boo
     direct, generic = received["direct"], received["python-can"]
     assert len(direct) == len(generic) == len(_frames()) * (2 if own else 1)
     for a, b in zip(direct, generic):
-        assert type(a) is type(b) is can.Message
+        assert type(b) is can.Message and type(a) in (can.Message, Frame)  # a Frame: handed over (CanPort.send)
         assert _fields(a, ("timestamp", "channel")) == _fields(b, ("timestamp", "channel")) and a.timestamp > 0
 
 
@@ -295,6 +295,39 @@ def test_the_direct_path_is_not_taken_where_it_would_not_be_python_cans() -> Non
     finally:
         bounded.shutdown()
         filtered.shutdown()
+
+
+@pytest.mark.parametrize("own", [False, True])
+def test_a_sent_frame_is_handed_to_the_last_receiving_endpoint_not_copied(own: bool) -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}", receive_own_messages=own)
+    with CanPort.open(config, "a") as sender, CanPort.open(config, "b") as other:
+        got: dict[str, list[can.Message]] = {"a": [], "b": []}
+        sender.subscribe([0x10, 0x11], got["a"].append, "me")
+        other.subscribe([0x10, 0x11], got["b"].append, "me")
+        frame = new_frame(0x10, bytearray(b"\x01\x02"), True)
+        plain = can.Message(arbitration_id=0x11, data=b"\x03", is_extended_id=False)
+        sender.send(frame)
+        sender.send(plain)
+        sender.drain(), other.drain()
+    assert got["b"][0] is frame and frame.is_rx and frame.channel == config.channel and frame.timestamp > 0
+    assert got["b"][1] is not plain and not plain.timestamp  # not a Frame: copied, the sender's left as it was
+    if own:  # the sender's own copy is a copy, with its own data
+        assert got["a"][0] is not frame and not got["a"][0].is_rx and got["a"][0].data == frame.data
+        assert got["a"][0].data is not frame.data
+    else:
+        assert got["a"] == []
+
+
+def test_a_recording_port_copies_what_it_sends(tmp_path) -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}")
+    with CanPort.open(config, "a") as sender, CanPort.open(config, "b") as other:
+        sender.start_recording(tmp_path / "a.asc")
+        got: list[can.Message] = []
+        other.subscribe([0x10], got.append, "me")
+        frame = new_frame(0x10, bytearray(1), False)
+        sender.send(frame)
+        other.drain()
+    assert got[0] is not frame and got[0].is_rx and not frame.is_rx  # the recorder saw the sent frame as sent
 
 
 def test_the_direct_put_is_queue_put_for_an_unbounded_queue() -> None:

@@ -20,7 +20,8 @@ On python-can's virtual bus a port takes a shorter path than ``bus.send``/``bus.
 more per frame than everything else a frame goes through): ``VirtualPath`` does what
 ``VirtualBus.send`` does (a copy per receiving endpoint, stamped, into its queue) with a direct copy
 (``copy_message``) instead of ``copy.deepcopy`` and a direct append (``put_unbounded``) instead of
-``Queue.put``, and a drain takes every queued frame under one lock instead of one ``recv`` (a lock,
+``Queue.put``; a ``Frame``, which no one holds after sending it, goes to its (last) receiving endpoint
+itself, not a copy (``CanPort.send``); and a drain takes every queued frame under one lock instead of one ``recv`` (a lock,
 a condition, a log call) per frame. The frames, their
 fields and their order are the same (tests/test_can_codec.py compares the two paths); a bus with
 filters, a bounded queue, or any other interface takes python-can's own path.
@@ -150,17 +151,30 @@ class VirtualPath:
             return None
         return cls(bus)
 
-    def send(self, message: can.Message) -> None:
+    def send(self, message: can.Message, handover: bool = False) -> None:
+        """``VirtualBus.send(message)``. ``handover``: the caller gives ``message`` (a ``Frame`` no one
+        else holds) away, and the last endpoint that receives it gets that very object, stamped as
+        its copy would be, instead of a copy (the other endpoints, if any, get copies first)."""
         bus = self.bus
         bus._check_if_open()  # noqa: SLF001 - what VirtualBus.send does first
         timestamp = message.timestamp if bus.preserve_timestamps else time.time()
         own = self.queue
+        receive_own = bus.receive_own_messages
         plain = type(message) is Frame or type(message) is can.Message
+        last: queue.Queue[can.Message] | None = None  # the endpoint that gets ``message`` itself
+        if handover and type(message) is Frame:
+            for endpoint in reversed(self.channel):
+                if endpoint is not own or receive_own:
+                    last = endpoint
+                    break
         for endpoint in self.channel:
             is_own = endpoint is own
-            if is_own and not bus.receive_own_messages:
+            if is_own and not receive_own:
                 continue
-            received = copy_message(message) if plain else copy.deepcopy(message)
+            if endpoint is last:
+                received = message
+            else:
+                received = copy_message(message) if plain else copy.deepcopy(message)
             received.timestamp = timestamp
             received.channel = bus.channel_id
             received.is_rx = not is_own
@@ -287,9 +301,15 @@ class CanPort:
 
     # -- traffic ----------------------------------------------------------------------------------
     def send(self, message: can.Message) -> None:
-        """Send one frame (raises ``can.CanError`` if the interface refuses it)."""
+        """Send one frame (raises ``can.CanError`` if the interface refuses it).
+
+        A ``Frame`` (``new_frame``; what ``Protocol.encode`` returns) is the port's once sent: on
+        python-can's virtual bus, the endpoint that receives it (the last one, if several do) gets
+        that object itself, stamped as python-can stamps its copies, not a copy of it; a sender keeps
+        no sent frame. While the port records, and for any other message, every endpoint gets a copy.
+        """
         if self._virtual is not None:
-            self._virtual.send(message)
+            self._virtual.send(message, not self._recorders)
         else:
             if self.failure is not None:
                 raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}")
