@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Final
 
 import can
 import cantools
@@ -148,16 +148,22 @@ def check_codec(message: Message, codec: FrameCodec) -> None:
                              f"cantools as {expected_values}")
 
 
-class DecodedFrame(NamedTuple):
-    """One decoded frame. A named tuple: immutable, and several times cheaper to make than a
-    frozen dataclass (whose ``__init__`` goes through ``object.__setattr__`` per field), which
-    counts at one per received frame."""
+class DecodedFrame:
+    """One decoded frame; its fields are final (mypy refuses an assignment). A compiled class, made
+    once per received frame: a direct C call from ``Protocol.decode``, where a named tuple is made
+    through its Python-level ``__new__``."""
 
-    spec: FrameSpec
-    node_id: int
-    arbitration_id: int
-    counter: int
-    values: dict[str, float]
+    def __init__(self, spec: FrameSpec, node_id: int, arbitration_id: int, counter: int,
+                 values: dict[str, float]) -> None:
+        self.spec: Final = spec
+        self.node_id: Final = node_id
+        self.arbitration_id: Final = arbitration_id
+        self.counter: Final = counter
+        self.values: Final = values
+
+    def __repr__(self) -> str:
+        return (f"DecodedFrame(spec={self.spec.name}, node_id={self.node_id}, arbitration_id=0x{self.arbitration_id:03X}, "
+                f"counter={self.counter}, values={self.values})")
 
 
 class Protocol:
