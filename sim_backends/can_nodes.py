@@ -153,6 +153,13 @@ class SimNode:
         self._heartbeat = self.protocol.spec(catalog.heartbeat_frame(self.layout))
         sync = self.protocol.spec(catalog.sync_frame(self.layout))
         self.port.subscribe([sync.frame_id(0)], self._pipeline({sync.frame_id(0): self._on_sync_frame}), self.name, exclusive=False)
+        self._wire()
+
+    def _wire(self) -> None:
+        """What a kind of node sets up beyond the base, at the end of ``__init__`` (its frames, the
+        frames it listens to). A hook rather than an ``__init__`` of its own that forwards
+        ``**kwargs``: mypyc's compiled ``super().__init__(..., **kwargs)`` passes the dict as the
+        first keyword argument."""
 
     # -- wiring ---------------------------------------------------------------------------------
     def _listen(self, handlers: Mapping[str, NodeHandler]) -> None:
@@ -383,8 +390,7 @@ class RobotNode(SimNode):
         faults: Sequence[FaultSpec] = (),
         seed: int = 0,
     ) -> None:
-        # SimNode's keywords spelled out, not forwarded as **kwargs: mypyc's compiled super().__init__
-        # call passes a **kwargs dict as the first keyword argument
+        # SimNode's keywords spelled out, not forwarded as **kwargs (see SimNode._wire)
         super().__init__(robot, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
         self.robot = robot
         self.profile = profile or robot_profile(robot)
@@ -503,19 +509,10 @@ class RobotNode(SimNode):
 class ForceSensorNode(SimNode):
     """A force sensor's node: publishes the wrench frame(s) on SYNC; answers ``SensorTare`` with ``Bias``."""
 
-    def __init__(
-        self,
-        sensor: ForceSensor,
-        bus: CanPort | BusConfig,
-        node_id: int,
-        *,
-        protocol: Protocol | None = None,
-        clock: Callable[[], float] | None = None,
-        heartbeat_period_s: float = 0.1,
-        faults: Sequence[FaultSpec] = (),
-        seed: int = 0,
-    ) -> None:
-        super().__init__(sensor, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
+    def _wire(self) -> None:
+        sensor = self.device
+        if not isinstance(sensor, ForceSensor):
+            raise TypeError(f"{self.name}: a force sensor node runs a ForceSensor, not a {type(sensor).__name__}")
         self.sensor = sensor
         self._wrench = [self.protocol.spec(n) for n in catalog.wrench_frames(self.layout)]
         self._bias = [self.protocol.spec(n) for n in catalog.bias_frames(self.layout)]
@@ -542,19 +539,10 @@ class ForceSensorNode(SimNode):
 class TrackerNode(SimNode):
     """A motion tracker's node: publishes ``TrackerPosition_<axis>`` per axis on SYNC."""
 
-    def __init__(
-        self,
-        tracker: MotionTracker,
-        bus: CanPort | BusConfig,
-        node_id: int,
-        *,
-        protocol: Protocol | None = None,
-        clock: Callable[[], float] | None = None,
-        heartbeat_period_s: float = 0.1,
-        faults: Sequence[FaultSpec] = (),
-        seed: int = 0,
-    ) -> None:
-        super().__init__(tracker, bus, node_id, protocol=protocol, clock=clock, heartbeat_period_s=heartbeat_period_s, faults=faults, seed=seed)
+    def _wire(self) -> None:
+        tracker = self.device
+        if not isinstance(tracker, MotionTracker):
+            raise TypeError(f"{self.name}: a tracker node runs a MotionTracker, not a {type(tracker).__name__}")
         self.tracker = tracker
         self._positions = [self.protocol.spec(catalog.tracker_frame(a, self.layout)) for a in tracker.axis_names]
 

@@ -24,8 +24,10 @@ import sys
 from pathlib import Path
 
 #: the per-cycle modules: the loop, the controller, the supervisor, the device interfaces, the
-#: simulated devices, and the CAN frame codec and E2E checks (every frame on a bus goes through them). Their YAML schemas (pydantic models) stay interpreted (teleop/config.py,
-#: sim_backends/config.py): a compiled module cannot hold a pydantic model.
+#: simulated devices, and the CAN bus path (every frame on a bus goes through it: the port, the
+#: frame codec and E2E checks, the proxies, the SYNC master, the simulated firmware nodes). Their
+#: YAML schemas (pydantic models) stay interpreted (teleop/config.py, sim_backends/config.py,
+#: drivers/can/config.py): a compiled module cannot hold a pydantic model.
 COMPILED_SOURCES = (
     "drivers/types.py",
     "drivers/device.py",
