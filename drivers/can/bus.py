@@ -316,8 +316,10 @@ class CanPort:
             try:
                 self.bus.send(message)
             except OSError as exc:  # a remote bus's socket: the other process is gone
-                self._fail(exc)
-                raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}") from exc
+                # the failure as _fail returns it: compiled, self.failure here is still the None
+                # that the check above narrowed it to (mypy keeps that narrowing across the call)
+                failure = self._fail(exc)
+                raise can.CanOperationError(f"bus {self.name!r} failed: {failure}") from exc
         self.sent += 1
         if self._recorders:
             message.timestamp = time.time()
@@ -371,11 +373,14 @@ class CanPort:
             self._fail(exc)
             return None
 
-    def _fail(self, exc: BaseException) -> None:
+    def _fail(self, exc: BaseException) -> str:
         """The interface failed (a remote bus's process went away): nothing more is received, and
-        every send is refused, so the SYNC master counts errors and the supervisor reacts."""
-        if self.failure is None:
-            self.failure = f"{type(exc).__name__}: {exc}"
+        every send is refused, so the SYNC master counts errors and the supervisor reacts. Returns
+        ``failure``."""
+        failure = self.failure
+        if failure is None:
+            failure = self.failure = f"{type(exc).__name__}: {exc}"
+        return failure
 
     def wait(self, timeout_s: float, until: Callable[[], bool]) -> bool:
         """Dispatch frames as they arrive until ``until()`` holds or ``timeout_s`` passed; returns ``until()``."""
