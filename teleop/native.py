@@ -24,14 +24,21 @@ import sys
 from pathlib import Path
 
 #: the per-cycle modules: the loop, the controller, the supervisor, the device interfaces, the
-#: simulated devices, and the CAN frame codec and E2E checks (every frame on a bus goes through them). Their YAML schemas (pydantic models) stay interpreted (teleop/config.py,
-#: sim_backends/config.py): a compiled module cannot hold a pydantic model.
+#: simulated devices, and the CAN bus path (every frame on a bus goes through it: the port, the
+#: frame codec and E2E checks, the proxies, the SYNC master, the simulated firmware nodes). Their
+#: YAML schemas (pydantic models) stay interpreted (teleop/config.py, sim_backends/config.py,
+#: drivers/can/config.py): a compiled module cannot hold a pydantic model.
 COMPILED_SOURCES = (
     "drivers/types.py",
     "drivers/device.py",
     "drivers/interfaces.py",
     "drivers/can/codec.py",
     "drivers/can/e2e.py",
+    "drivers/can/bus.py",
+    "drivers/can/protocol.py",
+    "drivers/can/link.py",
+    "drivers/can/master.py",
+    "drivers/can/proxies.py",
     "teleop/loop.py",
     "teleop/controller.py",
     "teleop/impedance.py",
@@ -51,6 +58,7 @@ COMPILED_SOURCES = (
     "sim_backends/tissue.py",
     "sim_backends/world.py",
     "sim_backends/operator.py",
+    "sim_backends/can_nodes.py",
 )
 
 #: how much newer than its extension a source must be to count as edited since the build (a

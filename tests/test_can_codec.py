@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 import math
+import queue
+import threading
 import uuid
 
 import can
@@ -20,8 +22,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.can.bus import BusConfig, CanPort, Frame, VirtualPath, copy_message, new_frame, open_bus
-from drivers.can.codec import LINEAR, CodecError, FrameCodec, SignalLayout
+from drivers.can.bus import BusConfig, CanPort, Frame, VirtualPath, copy_message, new_frame, open_bus, put_unbounded
+from drivers.can.codec import LINEAR, CodecError, FrameCodec, SignalLayout, round_half_even
 from drivers.can.protocol import Protocol, check_codec, compile_codec, default_protocol
 
 P = default_protocol()
@@ -121,6 +123,23 @@ def test_a_non_finite_value_is_refused_naming_the_signal(value: float) -> None:
     spec = P.spec("RobotState_X_FD")
     with pytest.raises(ValueError, match=r"RobotState_X_FD\.Velocity = .* is not finite"):
         P.encode(spec, 1, {"Position": 0.0, "Velocity": value}, 0)
+
+
+@SETTINGS
+@given(st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                 st.integers(-2**60, 2**60).map(lambda n: n / 2),  # the ties
+                 st.sampled_from([0.49999999999999994, -0.49999999999999994, 2.0**52 + 1.5, -0.0])))
+def test_the_codecs_rounding_is_pythons_round(value: float) -> None:
+    rounded = round_half_even(value)
+    assert type(rounded) is int and rounded == round(value)
+
+
+@pytest.mark.parametrize("value, error", [(math.inf, OverflowError), (-math.inf, OverflowError), (math.nan, ValueError)])
+def test_the_codecs_rounding_refuses_what_round_refuses(value: float, error: type[Exception]) -> None:
+    with pytest.raises(error):
+        round(value)
+    with pytest.raises(error):
+        round_half_even(value)
 
 
 def test_a_raw_value_beyond_the_signals_bits_overflows_as_in_cantools() -> None:
@@ -238,7 +257,7 @@ def test_the_direct_path_delivers_what_python_cans_virtual_bus_delivers(own: boo
     direct, generic = received["direct"], received["python-can"]
     assert len(direct) == len(generic) == len(_frames()) * (2 if own else 1)
     for a, b in zip(direct, generic):
-        assert type(a) is type(b) is can.Message
+        assert type(b) is can.Message and type(a) in (can.Message, Frame)  # a Frame: handed over (CanPort.send)
         assert _fields(a, ("timestamp", "channel")) == _fields(b, ("timestamp", "channel")) and a.timestamp > 0
 
 
@@ -276,6 +295,83 @@ def test_the_direct_path_is_not_taken_where_it_would_not_be_python_cans() -> Non
     finally:
         bounded.shutdown()
         filtered.shutdown()
+
+
+@pytest.mark.parametrize("own", [False, True])
+def test_a_sent_frame_is_handed_to_the_last_receiving_endpoint_not_copied(own: bool) -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}", receive_own_messages=own)
+    with CanPort.open(config, "a") as sender, CanPort.open(config, "b") as other:
+        got: dict[str, list[can.Message]] = {"a": [], "b": []}
+        sender.subscribe([0x10, 0x11], got["a"].append, "me")
+        other.subscribe([0x10, 0x11], got["b"].append, "me")
+        frame = new_frame(0x10, bytearray(b"\x01\x02"), True)
+        plain = can.Message(arbitration_id=0x11, data=b"\x03", is_extended_id=False)
+        sender.send(frame)
+        sender.send(plain)
+        sender.drain(), other.drain()
+    assert got["b"][0] is frame and frame.is_rx and frame.channel == config.channel and frame.timestamp > 0
+    assert got["b"][1] is not plain and not plain.timestamp  # not a Frame: copied, the sender's left as it was
+    if own:  # the sender's own copy is a copy, with its own data
+        assert got["a"][0] is not frame and not got["a"][0].is_rx and got["a"][0].data == frame.data
+        assert got["a"][0].data is not frame.data
+    else:
+        assert got["a"] == []
+
+
+def test_a_recording_port_copies_what_it_sends(tmp_path) -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}")
+    with CanPort.open(config, "a") as sender, CanPort.open(config, "b") as other:
+        sender.start_recording(tmp_path / "a.asc")
+        got: list[can.Message] = []
+        other.subscribe([0x10], got.append, "me")
+        frame = new_frame(0x10, bytearray(1), False)
+        sender.send(frame)
+        other.drain()
+    assert got[0] is not frame and got[0].is_rx and not frame.is_rx  # the recorder saw the sent frame as sent
+
+
+def test_the_direct_put_is_queue_put_for_an_unbounded_queue() -> None:
+    direct: queue.Queue[can.Message] = queue.Queue()
+    generic: queue.Queue[can.Message] = queue.Queue()
+    frames = _frames()
+    for frame in frames:
+        put_unbounded(direct, frame)
+        generic.put(frame)
+    assert list(direct.queue) == list(generic.queue) == frames
+    assert direct.unfinished_tasks == generic.unfinished_tasks == len(frames)
+
+
+def test_the_direct_path_wakes_a_reader_waiting_in_another_thread() -> None:
+    config = _virtual(f"codec-{uuid.uuid4().hex}")
+    listener = open_bus(config)
+    got: list[can.Message | None] = []
+    reader = threading.Thread(target=lambda: got.append(listener.recv(10.0)))
+    try:
+        with CanPort.open(config, "a") as sender:
+            assert sender._virtual is not None  # noqa: SLF001 - the direct path
+            reader.start()
+            while not listener.queue.not_empty._waiters:  # noqa: SLF001 - until the reader waits in recv
+                threading.Event().wait(0.001)
+            sender.send(new_frame(0x10, bytearray(1), False))
+            reader.join(10.0)
+    finally:
+        listener.shutdown()
+    assert not reader.is_alive() and got and got[0] is not None and got[0].arbitration_id == 0x10
+
+
+def test_the_direct_path_puts_into_a_bounded_endpoint_as_python_can_does() -> None:
+    """A sender on the direct path, a listener with a bounded queue on the same channel: the listener
+    gets the frame through Queue.put (which waits while the queue is full)."""
+    channel = f"codec-{uuid.uuid4().hex}"
+    bounded = open_bus(_virtual(channel, rx_queue_size=2))
+    try:
+        with CanPort.open(_virtual(channel), "a") as sender:
+            assert sender._virtual is not None  # noqa: SLF001 - its own queue is unbounded
+            sender.send(new_frame(0x10, bytearray(1), False))
+        message = bounded.recv(0.0)
+        assert message is not None and message.arbitration_id == 0x10 and bounded.queue.unfinished_tasks == 1
+    finally:
+        bounded.shutdown()
 
 
 def test_a_closed_port_refuses_to_send_and_drain_as_python_can_does() -> None:

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 #: where each name of this package is defined: imported when first used, so that a run without a
 #: bus (its configuration names ``BusConfig``, ``BusLoad``) does not import python-can and cantools
 _SOURCES = {
-    "BusConfig": "drivers.can.bus",
+    "BusConfig": "drivers.can.config",
     "BusOpenError": "drivers.can.bus",
     "CanPort": "drivers.can.bus",
     "open_bus": "drivers.can.bus",

@@ -19,8 +19,10 @@ or receives is written, so ``python -m can.player`` can replay a run and cantool
 On python-can's virtual bus a port takes a shorter path than ``bus.send``/``bus.recv`` (which cost
 more per frame than everything else a frame goes through): ``VirtualPath`` does what
 ``VirtualBus.send`` does (a copy per receiving endpoint, stamped, into its queue) with a direct copy
-(``copy_message``) instead of ``copy.deepcopy``, and a drain takes every queued frame under one
-lock instead of one ``recv`` (a lock, a condition, a log call) per frame. The frames, their
+(``copy_message``) instead of ``copy.deepcopy`` and a direct append (``put_unbounded``) instead of
+``Queue.put``; a ``Frame``, which no one holds after sending it, goes to its (last) receiving endpoint
+itself, not a copy (``CanPort.send``); and a drain takes every queued frame under one lock instead of one ``recv`` (a lock,
+a condition, a log call) per frame. The frames, their
 fields and their order are the same (tests/test_can_codec.py compares the two paths); a bus with
 filters, a bounded queue, or any other interface takes python-can's own path.
 """
@@ -37,18 +39,19 @@ from typing import Any
 
 import can
 from can.interfaces.virtual import VirtualBus
+from can.message import Message  # Frame's base, by its own module (what mypyc needs for a base class)
+from mypy_extensions import mypyc_attr
 
-# the bus's configuration, where it was first defined (re-exported: a module of its own, which
-# reading a configuration imports without python-can)
-from drivers.can.bus_config import RECORD_SUFFIXES as RECORD_SUFFIXES, BusConfig as BusConfig
 from drivers.can.catalog import Layout
+from drivers.can.config import RECORD_SUFFIXES, BusConfig  # noqa: F401 - re-exported: the bus's configuration
 from drivers.can.remote import REMOTE_INTERFACE, client_ssl_context, close_remote
 from drivers.histogram import Histogram
 
 Handler = Callable[[can.Message], None]
 
 
-class Frame(can.Message):
+@mypyc_attr(native_class=False)  # a can.Message subclass: an ordinary Python class in this compiled module
+class Frame(Message):
     """A ``can.Message`` that python-can's virtual bus can copy cheaply; on any other interface just a Message.
 
     ``VirtualBus.send`` deep-copies every frame once per receiving endpoint, and
@@ -107,6 +110,18 @@ def new_frame(arbitration_id: int, data: bytearray, is_fd: bool) -> Frame:
     return frame
 
 
+def put_unbounded(endpoint: queue.Queue[can.Message], message: can.Message) -> None:
+    """``endpoint.put(message)`` for an unbounded ``queue.Queue``, as ``Queue.put`` does it: append under
+    the queue's lock, count the unfinished task, wake one waiting reader. Without ``Queue.put``'s
+    Python-level condition calls (``with not_full``, ``notify``, ``_is_owned``), which cost more than
+    the rest of a frame's way through the compiled bus path; ``notify`` runs only if a reader waits."""
+    with endpoint.mutex:
+        endpoint.queue.append(message)
+        endpoint.unfinished_tasks += 1
+        if getattr(endpoint.not_empty, "_waiters", True):  # CPython's Condition keeps its waiters there
+            endpoint.not_empty.notify()
+
+
 class VirtualPath:
     """``send`` and ``drain`` on one python-can ``VirtualBus`` endpoint, as python-can does them, cheaper.
 
@@ -136,21 +151,37 @@ class VirtualPath:
             return None
         return cls(bus)
 
-    def send(self, message: can.Message) -> None:
+    def send(self, message: can.Message, handover: bool = False) -> None:
+        """``VirtualBus.send(message)``. ``handover``: the caller gives ``message`` (a ``Frame`` no one
+        else holds) away, and the last endpoint that receives it gets that very object, stamped as
+        its copy would be, instead of a copy (the other endpoints, if any, get copies first)."""
         bus = self.bus
         bus._check_if_open()  # noqa: SLF001 - what VirtualBus.send does first
         timestamp = message.timestamp if bus.preserve_timestamps else time.time()
         own = self.queue
+        receive_own = bus.receive_own_messages
         plain = type(message) is Frame or type(message) is can.Message
+        last: queue.Queue[can.Message] | None = None  # the endpoint that gets ``message`` itself
+        if handover and type(message) is Frame:
+            for endpoint in reversed(self.channel):
+                if endpoint is not own or receive_own:
+                    last = endpoint
+                    break
         for endpoint in self.channel:
             is_own = endpoint is own
-            if is_own and not bus.receive_own_messages:
+            if is_own and not receive_own:
                 continue
-            received = copy_message(message) if plain else copy.deepcopy(message)
+            if endpoint is last:
+                received = message
+            else:
+                received = copy_message(message) if plain else copy.deepcopy(message)
             received.timestamp = timestamp
             received.channel = bus.channel_id
             received.is_rx = not is_own
-            endpoint.put(received)  # as VirtualBus.send: blocks only on a full bounded queue
+            if type(endpoint) is queue.Queue and not endpoint.maxsize:
+                put_unbounded(endpoint, received)
+            else:
+                endpoint.put(received)  # as VirtualBus.send: blocks only on a full bounded queue
 
     def take(self) -> list[can.Message] | None:
         """Every frame queued now (an empty list if none), or None if the bus filters (use ``recv``)."""
@@ -167,6 +198,7 @@ class VirtualPath:
         return batch
 
 
+@mypyc_attr(native_class=False)  # mypyc's native classes cannot derive from OSError
 class BusOpenError(OSError):
     """A bus that could not be opened; the message names its interface and channel."""
 
@@ -269,17 +301,25 @@ class CanPort:
 
     # -- traffic ----------------------------------------------------------------------------------
     def send(self, message: can.Message) -> None:
-        """Send one frame (raises ``can.CanError`` if the interface refuses it)."""
+        """Send one frame (raises ``can.CanError`` if the interface refuses it).
+
+        A ``Frame`` (``new_frame``; what ``Protocol.encode`` returns) is the port's once sent: on
+        python-can's virtual bus, the endpoint that receives it (the last one, if several do) gets
+        that object itself, stamped as python-can stamps its copies, not a copy of it; a sender keeps
+        no sent frame. While the port records, and for any other message, every endpoint gets a copy.
+        """
         if self._virtual is not None:
-            self._virtual.send(message)
+            self._virtual.send(message, not self._recorders)
         else:
             if self.failure is not None:
                 raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}")
             try:
                 self.bus.send(message)
             except OSError as exc:  # a remote bus's socket: the other process is gone
-                self._fail(exc)
-                raise can.CanOperationError(f"bus {self.name!r} failed: {self.failure}") from exc
+                # the failure as _fail returns it: compiled, self.failure here is still the None
+                # that the check above narrowed it to (mypy keeps that narrowing across the call)
+                failure = self._fail(exc)
+                raise can.CanOperationError(f"bus {self.name!r} failed: {failure}") from exc
         self.sent += 1
         if self._recorders:
             message.timestamp = time.time()
@@ -333,11 +373,14 @@ class CanPort:
             self._fail(exc)
             return None
 
-    def _fail(self, exc: BaseException) -> None:
+    def _fail(self, exc: BaseException) -> str:
         """The interface failed (a remote bus's process went away): nothing more is received, and
-        every send is refused, so the SYNC master counts errors and the supervisor reacts."""
-        if self.failure is None:
-            self.failure = f"{type(exc).__name__}: {exc}"
+        every send is refused, so the SYNC master counts errors and the supervisor reacts. Returns
+        ``failure``."""
+        failure = self.failure
+        if failure is None:
+            failure = self.failure = f"{type(exc).__name__}: {exc}"
+        return failure
 
     def wait(self, timeout_s: float, until: Callable[[], bool]) -> bool:
         """Dispatch frames as they arrive until ``until()`` holds or ``timeout_s`` passed; returns ``until()``."""

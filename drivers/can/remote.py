@@ -29,7 +29,7 @@ from pydantic import BaseModel, Field
 
 from drivers.config import STRICT_CONFIG
 
-if TYPE_CHECKING:  # a bus's configuration (drivers.can.bus_config) imports this module without python-can
+if TYPE_CHECKING:  # a bus's configuration (drivers.can.config) imports this module without python-can
     import can
 
 #: python-can-remote's own default port (``can_remote.DEFAULT_PORT``)
