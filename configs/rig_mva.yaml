@@ -21,3 +21,10 @@ controller:
     pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3}
   slave:
     pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3}
+
+safety:
+  # Across processes on a time-sharing kernel a share of the answers come after the cycle's wait
+  # (README, "The simulated side in a process of its own"): each counts as a lost frame, and the
+  # default limit (none in 100 ms) would latch in the first second. The frames are late, not lost;
+  # the staleness watchdog (5 ms, the default) still bounds how old the data may be.
+  lost_frames_limit: 80

@@ -239,7 +239,10 @@ class Rig:
             if synced:
                 last_frame_s = time.perf_counter()
                 if start_s is None:
-                    start_s = last_frame_s  # the world's time 0 is the host's first SYNC
+                    # The world's time 0 is half a period after the host's first SYNC, and it steps
+                    # at that phase: between the host's SYNCs, not as one arrives (a step holds the
+                    # GIL that the server's thread needs to hand the SYNC on)
+                    start_s = last_frame_s + 0.5 * period_s
                     self.say("teleop rig: the host's first SYNC: the world runs")
             if heard:
                 firmware.poll()
