@@ -19,7 +19,6 @@ is sampled, as over the CAN bus, and a lockstep run stays deterministic on a bus
 
 from __future__ import annotations
 
-import ipaddress
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -29,21 +28,13 @@ from drivers.device import Device
 from drivers.interfaces import Firmware
 from drivers.netft import NetFTConfig
 from drivers.registry import create_device
-from drivers.transport import Issue, Network, Transport
+from drivers.transport import Issue, Network, Transport, is_loopback
 
 #: the backend that runs simulated boxes (sim_backends.netft_box)
 BOX_BACKEND = "sim.netft_boxes"
 #: how long a read waits, at least, for a simulated box's record of this cycle (wall time, s)
 SIMULATED_RECEIVE_TIMEOUT_S = 0.05
 
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class NetFTTransport(Transport):

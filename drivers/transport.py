@@ -24,6 +24,7 @@ Lifecycle, driven by ``teleop.service.Service``:
 from __future__ import annotations
 
 import importlib
+import ipaddress
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -124,6 +125,16 @@ class Transport:
 
     def close(self) -> None:
         """After the devices have shut down: close what ``build`` opened."""
+
+
+def is_loopback(host: str) -> bool:
+    """``localhost`` or an address in 127.0.0.0/8 or ::1 (a name other than localhost is not trusted to be one)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 #: every transport of this project, by name ("module:Class", imported when first asked for)

@@ -299,7 +299,7 @@ def parse_address(text: str) -> tuple[str, int, bool]:
     """``--live [HOST:]PORT`` to ``(host, port, explicit_non_loopback)``; ``ValueError`` saying
     what is wrong. The host defaults to 127.0.0.1; ``[::1]:PORT`` for an IPv6 address."""
     # imported here: the server's process (``serve``) need not import the drivers
-    from drivers.netft_transport import is_loopback
+    from drivers.transport import is_loopback
 
     text = text.strip()
     host, sep, port_text = text.rpartition(":")

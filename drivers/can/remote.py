@@ -17,7 +17,6 @@ would be readable on the wire anyway.
 
 from __future__ import annotations
 
-import ipaddress
 import socket
 import ssl
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from urllib.parse import urlsplit
 from pydantic import BaseModel, Field
 
 from drivers.config import STRICT_CONFIG
+from drivers.transport import is_loopback
 
 if TYPE_CHECKING:  # a bus's configuration (drivers.can.config) imports this module without python-can
     import can
@@ -66,16 +66,6 @@ class RemoteChannel:
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"{self.scheme}://{host}:{self.port}/"
-
-
-def is_loopback(host: str) -> bool:
-    """``localhost`` or an address in 127.0.0.0/8 or ::1 (a name other than localhost is not trusted to be one)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def parse_remote_channel(channel: str | int) -> RemoteChannel:
