@@ -163,10 +163,13 @@ class VirtualPath:
         plain = type(message) is Frame or type(message) is can.Message
         last: queue.Queue[can.Message] | None = None  # the endpoint that gets ``message`` itself
         if handover and type(message) is Frame:
-            for endpoint in reversed(self.channel):
-                if endpoint is not own or receive_own:
-                    last = endpoint
+            channel: list[queue.Queue[can.Message]] = self.channel
+            index = len(channel) - 1
+            while index >= 0:  # from the end: not reversed(), which mypyc fails to compile from a clean build
+                if channel[index] is not own or receive_own:
+                    last = channel[index]
                     break
+                index -= 1
         for endpoint in self.channel:
             is_own = endpoint is own
             if is_own and not receive_own:
