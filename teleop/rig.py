@@ -10,8 +10,8 @@ tells a rig from real devices. The rig reads the same file and, for each remote 
 - bridges that virtual bus to the channel's address with python-can-remote's server, which listens
   on loopback unless the configuration says otherwise with mutual TLS.
 
-Then it runs on its own clock. The world starts when the host's first frame arrives and is stepped
-one control period at a time whenever the wall clock has passed it; the nodes answer each frame as
+Then it runs on its own clock. The world starts half a period after the host's first SYNC and is
+stepped one control period at a time whenever the wall clock has passed it; the nodes answer each frame as
 it arrives (a SYNC with their state, wrench or position; a command applied to the robot), whatever
 the host's loop is doing. The rig ends on SIGINT or SIGTERM, when the host has gone (no frame for
 ``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many frames it
