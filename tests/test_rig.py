@@ -102,6 +102,14 @@ def host(port: int, out: Path, *overrides: str) -> subprocess.Popen[str]:
     return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def host_in_its_loop(rig: Rig, port: int, out: Path, duration_s: float, settle_s: float) -> subprocess.Popen[str]:
+    """A host run against ``rig``, ``settle_s`` after the rig heard its first SYNC."""
+    run = host(port, out, f"duration_s={duration_s:g}")
+    rig.wait_for("the host's first SYNC")
+    time.sleep(settle_s)
+    return run
+
+
 def finished(process: subprocess.Popen[str], timeout_s: float = BOUND_S) -> tuple[int, str]:
     try:
         out, _ = process.communicate(timeout=timeout_s)
@@ -147,9 +155,7 @@ def test_host_runs_against_the_rig_and_every_device_answers(tmp_path: Path) -> N
 
 def test_host_latches_when_the_rig_is_killed(tmp_path: Path) -> None:
     with rig_process() as (rig, port):
-        run = host(port, tmp_path / "host", "duration_s=6")
-        rig.wait_for("the host's first SYNC")
-        time.sleep(1.0)
+        run = host_in_its_loop(rig, port, tmp_path / "host", 6, 1.0)
         os.kill(rig.process.pid, signal.SIGKILL)
         status, out = finished(run)
     assert status == 3, out  # the supervisor latched; the run went on to its end
@@ -162,9 +168,7 @@ def test_host_latches_when_the_rig_is_killed(tmp_path: Path) -> None:
 
 def test_rig_ends_when_the_host_is_killed(tmp_path: Path) -> None:
     with rig_process("--host-timeout", "1") as (rig, port):
-        run = host(port, tmp_path / "host", "duration_s=30")
-        rig.wait_for("the host's first SYNC")
-        time.sleep(0.5)
+        run = host_in_its_loop(rig, port, tmp_path / "host", 30, 0.5)
         os.kill(run.pid, signal.SIGKILL)
         run.wait(10)
         killed_at = time.monotonic()
@@ -338,9 +342,7 @@ def test_rig_refuses_a_device_the_host_would_simulate_itself() -> None:
 def test_a_hung_rig_does_not_hang_the_host(tmp_path: Path) -> None:
     """A rig that is stopped (SIGSTOP), not gone: the host latches, ends its run and shuts down."""
     with rig_process() as (rig, port):
-        run = host(port, tmp_path / "host", "duration_s=3")
-        rig.wait_for("the host's first SYNC")
-        time.sleep(0.5)
+        run = host_in_its_loop(rig, port, tmp_path / "host", 3, 0.5)
         os.kill(rig.process.pid, signal.SIGSTOP)
         try:
             status, out = finished(run, 60)
