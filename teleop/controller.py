@@ -17,6 +17,14 @@ Sign conventions (``drivers.types.Wrench``): a sensor reports the force the surr
 the tool. At the master that is the hand pushing the handle forward: ``f_h = +F``. At the slave
 it is the tissue pushing the tool back: the force the tool applies to the tissue, the paper's
 ``f_e``, is ``-F``. The heart lies on the positive side of the slave along the switched axis.
+
+A robot's state that did not come this cycle (the same ``timestamp_s`` as last cycle's: a frame
+late or lost across a bus) is not taken for a robot that stood still. Each PID tracks the position
+moved on by the state's own velocity over the cycles it missed (``HeldState``), up to
+``PREDICTION_LIMIT_S``; the telemetry records the position as measured. Without it one missing
+sample is a step in the PID's error, back again on the next cycle, and its derivative a jolt: on the
+rig (``teleop rig``) a single one rang the PHANToM and its operator's hand by 1.7 N. A state that
+comes every cycle, as every one does on the lockstep clock, is used as it is, to the last bit.
 """
 
 from __future__ import annotations
@@ -37,6 +45,9 @@ ROLES: Final = ("master", "slave")
 # RobotCommand from a 2-tuple without the NamedTuple's Python-level __new__: two per cycle
 _new_tuple: Final = tuple.__new__
 _UNBOUNDED: Final = (-math.inf, math.inf)
+#: how long a robot's position is moved on by its velocity while its states do not come; past it the
+#: position is held (the staleness watchdog's default limit: by then the supervisor has reacted)
+PREDICTION_LIMIT_S: Final = 0.005
 
 
 def axis_columns(axis: str) -> list[str]:
@@ -96,6 +107,38 @@ class ReferenceView:
 _NO_CLAMPS: Final[list[Clamp]] = []
 
 
+def _effort(pid: PID, by_velocity: bool, error_m: float, reference_velocity_m_s: float,
+            velocity_m_s: float, held_s: float) -> float:
+    """One PID's effort this cycle: on the error, moved on by the robot's velocity if its state is
+    held over (``held_s``, module docstring), and with ``kd`` on the velocity error if ``by_velocity``."""
+    if held_s:
+        error_m -= velocity_m_s * held_s
+    if by_velocity:
+        return pid.step_rate(error_m, reference_velocity_m_s - velocity_m_s)
+    return pid.step(error_m)
+
+
+class HeldState:
+    """How long one robot's latest state has been held: the cycles since its ``timestamp_s`` changed."""
+
+    __slots__ = ("held_s", "period_s", "timestamp_s")
+
+    def __init__(self, period_s: float) -> None:
+        self.timestamp_s = math.nan  # none yet: the first state is new
+        self.held_s = 0.0
+        self.period_s = period_s
+
+    def update(self, state: RobotState) -> float:
+        """This cycle's state: for how long it has been held (0.0 if it is new), at most ``PREDICTION_LIMIT_S``."""
+        if state.timestamp_s == self.timestamp_s:
+            held_s = min(self.held_s + self.period_s, PREDICTION_LIMIT_S)
+        else:
+            self.timestamp_s = state.timestamp_s
+            held_s = 0.0
+        self.held_s = held_s
+        return held_s
+
+
 class Controller:
     """The teleoperation controller for one robot pair: the configured scheme's channels
     (``teleop.schemes``: the switched-impedance scheme of Cheng & Tavakoli, or the baseline it is
@@ -145,6 +188,8 @@ class Controller:
         self._switched_wrench_index = self._wrench_index[0]
         self._single_axis = len(axes) == len(master_axes) == len(slave_axes) == 1
         self._master_pid, self._slave_pid = self._master_pids[0], self._slave_pids[0]
+        self._master_held, self._slave_held = HeldState(dt), HeldState(dt)
+        self._master_rate, self._slave_rate = m.pid.derivative == "velocity", s.pid.derivative == "velocity"
         self.last_row: list[float] = []
 
     def set_limits(self, limits: ReferenceLimits | None) -> None:
@@ -219,14 +264,18 @@ class Controller:
             x_m = positions_m[0]
             e_m = xr_m - x_m
             e_s = xr_s - x_slave
-            u_m = self._master_pid.step(e_m)
-            u_s = self._slave_pid.step(e_s)
+            u_m = _effort(self._master_pid, self._master_rate, e_m, model_m.velocity_m_s, velocities_m[0],
+                          self._master_held.update(master))
+            u_s = _effort(self._slave_pid, self._slave_rate, e_s, model_s.velocity_m_s, velocities_s[0],
+                          self._slave_held.update(slave))
             # the row in one list display: no tuple to build and extend the list with
             self.last_row = [t_s, contact, switched.blend_weight, heart_m, x_m, xr_m, e_m, velocities_m[0], u_m,
                              x_slave, xr_s, e_s, velocities_s[0], u_s, f_h, f_e]
             return _new_tuple(RobotCommand, (t_s, (u_m,))), _new_tuple(RobotCommand, (t_s, (u_s,)))
         row: list[float] = [t_s, contact, switched.blend_weight, heart_m]
         master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
+        held_m = self._master_held.update(master)
+        held_s = self._slave_held.update(slave)
         axis = 0
         for channel, i_m, i_s, i_w, pid_m, pid_s, (lo_m, hi_m), (lo_s, hi_s) in self._plan:
             f_h = master_wrench[i_w]
@@ -241,8 +290,10 @@ class Controller:
             x_s = positions_s[i_s]
             e_m = xr_m - x_m
             e_s = xr_s - x_s
-            u_m = master_efforts[i_m] = pid_m.step(e_m)
-            u_s = slave_efforts[i_s] = pid_s.step(e_s)
+            u_m = master_efforts[i_m] = _effort(pid_m, self._master_rate, e_m, model_m.velocity_m_s, velocities_m[i_m],
+                                                held_m)
+            u_s = slave_efforts[i_s] = _effort(pid_s, self._slave_rate, e_s, model_s.velocity_m_s, velocities_s[i_s],
+                                               held_s)
             row += (x_m, xr_m, e_m, velocities_m[i_m], u_m, x_s, xr_s, e_s, velocities_s[i_s], u_s, f_h, f_e)
             axis += 1
         self.last_row = row
@@ -271,6 +322,8 @@ class Controller:
         self.clamps = _NO_CLAMPS
         row: list[float] = [t_s, 1.0 if switched.in_contact else 0.0, switched.blend_weight, heart_m]
         master_efforts, slave_efforts = self._master_efforts, self._slave_efforts
+        held_m = self._master_held.update(master)
+        held_s = self._slave_held.update(slave)
         for (channel, i_m, i_s, i_w, pid_m, pid_s, (lo_m, hi_m), (lo_s, hi_s)), xr_m, xr_s in zip(
                 self._plan, master_references, slave_references):
             xr_m = min(max(xr_m, lo_m), hi_m)
@@ -280,8 +333,11 @@ class Controller:
             x_s = slave.positions_m[i_s]
             e_m = xr_m - x_m
             e_s = xr_s - x_s
-            u_m = master_efforts[i_m] = 0.0 if zero_master else pid_m.step(e_m)
-            u_s = slave_efforts[i_s] = 0.0 if zero_slave else pid_s.step(e_s)
+            # the given references have no velocity: kd on the error's change, whatever derivative says
+            u_m = master_efforts[i_m] = 0.0 if zero_master else _effort(
+                pid_m, False, e_m, 0.0, master.velocities_m_s[i_m], held_m)
+            u_s = slave_efforts[i_s] = 0.0 if zero_slave else _effort(
+                pid_s, False, e_s, 0.0, slave.velocities_m_s[i_s], held_s)
             row += (x_m, xr_m, e_m, master.velocities_m_s[i_m], u_m, x_s, xr_s, e_s, slave.velocities_m_s[i_s], u_s,
                     master_wrench[i_w], -slave_wrench[i_w])
         self.last_row = row

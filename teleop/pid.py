@@ -1,7 +1,9 @@
 """PID position controllers, eqs. (3) and (4): ``tau = Kp e + Ki int(e) + Kd de/dt``, ``e = xr - x``.
 
 Discretized as the stability analysis (``teleop.stability``) assumes: rectangular integral,
-backward-difference derivative of the error. The output saturates at ``output_limit``; anti-windup
+backward-difference derivative of the error (``step``); or, where the configuration says
+``derivative: velocity``, the error's rate given as the reference's velocity less the robot's
+measured one (``step_rate``, as the da Vinci Research Kit's PID takes it). The output saturates at ``output_limit``; anti-windup
 by conditional integration: while the output is saturated, the integral does not grow in the
 direction that deepens the saturation, and it is always bounded by ``integral_limit``.
 """
@@ -27,8 +29,13 @@ class PID:
         self.saturated = False
 
     def step(self, error: float) -> float:
+        """One period: ``kd`` on the error's change since the last period."""
+        return self.step_rate(error, (error - self._last_error) / self.dt_s)
+
+    def step_rate(self, error: float, error_rate: float) -> float:
+        """One period with the error's rate given (reference velocity less measured velocity), for ``kd``."""
         dt = self.dt_s
-        derivative = (error - self._last_error) / dt
+        derivative = error_rate
         self._last_error = error
         previous = self.integral
         integral = previous + error * dt

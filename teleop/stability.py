@@ -9,6 +9,11 @@ whose largest root modulus is the pole radius; the loop is stable when it is bel
 paper's gains on the PHANToM model give 15.2 at 1 kHz, 2.3 at 2 kHz, 1.23 at 5 kHz, just under 1
 at 10 kHz (the project notes). ``lowest_stable_rate_hz`` searches upward for the rate at which the
 radius drops below 1.
+
+A PID configured with ``derivative: velocity`` (``teleop.pid.PID.step_rate``) takes its
+derivative from the robot's measured velocity instead, ``y' = C A x`` on the plant's continuous
+state (a plant of relative degree 2 or more, so that the velocity does not depend on this cycle's
+effort): the same analysis with that second output.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ if TYPE_CHECKING:
 
 
 def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float, rate_hz: float,
-                    delay_cycles: int = 0) -> float:
+                    delay_cycles: int = 0, derivative: str = "error") -> float:
     """Largest modulus of the sampled closed loop's poles: the PID of ``teleop.pid`` on the ZOH plant.
 
     Computed as the eigenvalues of the closed loop's state matrix rather than the roots of its
@@ -39,36 +44,52 @@ def pid_pole_radius(num: tuple[float, ...], den: tuple[float, ...], kp: float, k
 
     ``delay_cycles``: the measurement reaches the PID that many periods late (a bus whose answers
     come after the cycle's wait: ``teleop rig``), modelled as a delay line on the plant's output.
+
+    ``derivative="velocity"``: ``Kd`` on the measured velocity (module docstring), delayed with the
+    position; per cycle ``u = (Kp + Ki T) e + Ki I - Kd v`` with ``v = C A x``, and no ``e_prev``.
     """
     t = 1.0 / rate_hz
+    if derivative == "velocity":
+        ad, bd, outputs = delayed_output(*zoh_state_space(num, den, t, with_velocity=True), delay_cycles)
+        return velocity_loop_pole_radius(ad, bd, outputs[:1], outputs[1:], t, kp, ki, kd)
+    if derivative != "error":
+        raise ValueError(f"derivative must be 'error' or 'velocity', got {derivative!r}")
     ad, bd, cd = delayed_output(*zoh_state_space(num, den, t), delay_cycles)
     return closed_loop_pole_radius(ad, bd, cd, t, kp, ki, kd)
 
 
 def delayed_output(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, cycles: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The sampled plant with its output ``cycles`` periods late: ``y_k = C x_(k-cycles)``."""
+    """The sampled plant with its outputs (the rows of ``cd``) ``cycles`` periods late: ``y_k = C x_(k-cycles)``."""
     if cycles < 0:
         raise ValueError(f"delay_cycles must be >= 0, got {cycles}")
     if cycles == 0:
         return ad, bd, cd
-    n = ad.shape[0]
-    size = n + cycles
+    n, outputs = ad.shape[0], cd.shape[0]
+    size = n + outputs * cycles
     a = np.zeros((size, size))
     a[:n, :n] = ad
-    a[n, :n] = cd[0]  # the first delay stage takes this cycle's output
+    a[n:n + outputs, :n] = cd  # the first delay stage takes this cycle's outputs
     for stage in range(1, cycles):
-        a[n + stage, n + stage - 1] = 1.0
+        start = n + outputs * stage
+        a[start:start + outputs, start - outputs:start] = np.eye(outputs)
     b = np.zeros((size, 1))
     b[:n] = bd
-    c = np.zeros((1, size))
-    c[0, size - 1] = 1.0
+    c = np.zeros((outputs, size))
+    c[:, size - outputs:] = np.eye(outputs)
     return a, b, c
 
 
-def zoh_state_space(num: tuple[float, ...], den: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plant ``num/den`` sampled with a zero-order hold every ``dt_s``: ``(A, B, C)``."""
+def zoh_state_space(num: tuple[float, ...], den: tuple[float, ...], dt_s: float,
+                    with_velocity: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant ``num/den`` sampled with a zero-order hold every ``dt_s``: ``(A, B, C)``;
+    ``with_velocity``: ``C`` has a second row, the output's rate ``C A`` (module docstring)."""
     a, b, c, _ = lti.tf2ss(np.asarray(num, float), np.asarray(den, float))
     ad, bd = lti.zoh(a, b, dt_s)
+    if with_velocity:
+        if abs(float((c @ b)[0, 0])) > 1e-12 * max(1.0, float(np.abs(c).max() * np.abs(b).max())):
+            raise ValueError("derivative: velocity needs a plant of relative degree 2 or more (its velocity "
+                             "would depend on this cycle's effort)")
+        c = np.vstack([c, c @ a])
     return ad, bd, c
 
 
@@ -90,11 +111,25 @@ def closed_loop_pole_radius(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, t: f
     return float(np.max(np.abs(np.linalg.eigvals(closed))))
 
 
+def velocity_loop_pole_radius(ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, cv: np.ndarray, t: float,
+                              kp: float, ki: float, kd: float) -> float:
+    """:func:`pid_pole_radius` with ``derivative="velocity"``, on a plant already sampled, whose
+    position and velocity outputs are ``cd`` and ``cv``."""
+    n = ad.shape[0]
+    state_gain = -(kp + ki * t) * (bd @ cd) - kd * (bd @ cv)  # u's dependence on x: e = -C x, v = C_v x
+    if ki == 0.0:
+        closed = ad + state_gain
+    else:
+        closed = np.block([[ad + state_gain, ki * bd], [-t * cd, np.ones((1, 1))]])
+    assert closed.shape == (n + (0 if ki == 0.0 else 1),) * 2
+    return float(np.max(np.abs(np.linalg.eigvals(closed))))
+
+
 def lowest_stable_rate_hz(num: tuple[float, ...], den: tuple[float, ...], kp: float, ki: float, kd: float,
-                          start_hz: float, limit_hz: float = 1e5) -> float | None:
+                          start_hz: float, limit_hz: float = 1e5, derivative: str = "error") -> float | None:
     """Smallest rate >= start_hz with pole radius < 1 (to 0.1%), or None up to ``limit_hz``."""
     rate = start_hz
-    while pid_pole_radius(num, den, kp, ki, kd, rate) >= 1.0:
+    while pid_pole_radius(num, den, kp, ki, kd, rate, derivative=derivative) >= 1.0:
         if rate >= limit_hz:
             return None
         rate = min(rate * 1.25, limit_hz)
@@ -103,7 +138,7 @@ def lowest_stable_rate_hz(num: tuple[float, ...], den: tuple[float, ...], kp: fl
     low, high = rate / 1.25, rate
     while high - low > 1e-3 * high:
         mid = 0.5 * (low + high)
-        if pid_pole_radius(num, den, kp, ki, kd, mid) < 1.0:
+        if pid_pole_radius(num, den, kp, ki, kd, mid, derivative=derivative) < 1.0:
             high = mid
         else:
             low = mid
@@ -170,17 +205,18 @@ def _check_pid(run: RunConfig, devices: dict[str, BaseModel], simulated: dict[st
         return []
     num, den = model
     rate = run.controller.rate_hz
-    radius = pid_pole_radius(num, den, pid.kp, pid.ki, pid.kd, rate)
+    radius = pid_pole_radius(num, den, pid.kp, pid.ki, pid.kd, rate, derivative=pid.derivative)
     if radius < 1.0:
         return []
     from teleop.config.checks import CONTROL_RATE_RANGE_HZ
 
     highest = CONTROL_RATE_RANGE_HZ[1]
-    lowest = lowest_stable_rate_hz(num, den, pid.kp, pid.ki, pid.kd, rate, highest)
+    lowest = lowest_stable_rate_hz(num, den, pid.kp, pid.ki, pid.kd, rate, highest, pid.derivative)
     where = (f"the lowest stable rate is {lowest:.0f} Hz" if lowest else
              f"no control rate up to {highest:g} Hz makes these gains stable: change the gains")
     return [ConfigIssue(
         "controller.rate_hz",
-        f"{rate:g} Hz makes the {role} loop unstable: PID (kp={pid.kp}, ki={pid.ki}, kd={pid.kd}) on {device!r} "
+        f"{rate:g} Hz makes the {role} loop unstable: PID (kp={pid.kp}, ki={pid.ki}, kd={pid.kd}, derivative "
+        f"{pid.derivative}) on {device!r} "
         f"({section.backend}, axis {axis}) has discrete closed-loop pole radius {radius:.3f} (must be < 1); {where}",
     )]

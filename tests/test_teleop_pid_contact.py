@@ -3,14 +3,15 @@
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sim_backends.phantom import EQ5_DENOMINATOR, EQ5_NUMERATOR
 from teleop.contact import ContactDetector
 from teleop.pid import PID
 from teleop.stability import lowest_stable_rate_hz, pid_pole_radius
-from sim_backends.phantom import EQ5_DENOMINATOR, EQ5_NUMERATOR
 
 
 def test_pid_output_saturates_and_integral_does_not_wind_up():
@@ -178,8 +179,9 @@ def test_the_integral_limit_holds_while_the_output_is_not_saturated():
 
 
 def test_a_delayed_measurement_is_what_separates_the_rig_gains_from_the_bus_gains():
-    """configs/rig_mva.yaml's PID stays stable with its measurements up to two periods late; the
-    in-process bus's gains (vcan_mva) are not stable with even one (teleop.stability.pid_pole_radius)."""
+    """configs/rig_mva.yaml's PID (kd on the measured velocity) stays stable with its measurements up
+    to four periods late; the in-process bus's gains (vcan_mva) are not stable with even one
+    (teleop.stability.pid_pole_radius)."""
     from sim_backends.phantom import EQ5_DENOMINATOR, EQ5_NUMERATOR
     from teleop.config import load_config
     from teleop.stability import pid_pole_radius
@@ -188,11 +190,65 @@ def test_a_delayed_measurement_is_what_separates_the_rig_gains_from_the_bus_gain
 
     def radius(config: str, delay: int) -> float:
         pid = load_config(configs / Path(config).name).run.controller.master.pid
-        return pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, pid.kp, pid.ki, pid.kd, 1000.0, delay)
+        return pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, pid.kp, pid.ki, pid.kd, 1000.0, delay, pid.derivative)
 
     assert radius("configs/vcan_mva.yaml", 0) < 1.0 < radius("configs/vcan_mva.yaml", 1)
-    assert all(radius("configs/rig_mva.yaml", delay) < 1.0 for delay in (0, 1, 2))
+    assert all(radius("configs/rig_mva.yaml", delay) < 1.0 for delay in (0, 1, 2, 3, 4))
+    # the same gains with kd on the error's change lose stability at three periods
+    assert pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.17, 3.0, 0.0015, 1000.0, 3) > 1.0
     assert pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0) == pid_pole_radius(
         EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0, 0)
     with pytest.raises(ValueError, match="delay_cycles"):
         pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 0.37, 9.0, 0.0046, 1000.0, -1)
+
+
+def _simulated_growth(num, den, kp, ki, kd, rate_hz, delay_cycles, cycles=1500):
+    """The closed loop run in time, with ``teleop.pid.PID.step_rate`` on the sampled plant's position
+    and velocity (delayed together): the per-cycle growth of its state, ``|x_N / x_n|^(1/(N-n))``."""
+    from sim_backends import lti
+    from teleop.pid import PID
+
+    t = 1.0 / rate_hz
+    a, b, c, _ = lti.tf2ss(np.asarray(num, float), np.asarray(den, float))
+    ad, bd = lti.zoh(a, b, t)
+    x = np.ones((a.shape[0], 1)) * 1e-3
+    pid = PID(kp, ki, kd, t, output_limit=1e300, integral_limit=1e300)
+    delayed = [(0.0, 0.0)] * delay_cycles
+    norms = []
+    for _ in range(cycles):
+        delayed.append((float((c @ x)[0, 0]), float((c @ a @ x)[0, 0])))
+        position, velocity = delayed.pop(0)
+        u = pid.step_rate(-position, -velocity)
+        x = ad @ x + bd * u
+        norms.append(float(np.linalg.norm(x)) + abs(pid.integral))
+    return (norms[-1] / norms[cycles // 2]) ** (1.0 / (cycles - 1 - cycles // 2))
+
+
+@pytest.mark.parametrize(("gains", "delay"), [((0.17, 3.0, 0.0015), 0), ((0.17, 3.0, 0.0015), 2),
+                                              ((0.37, 9.0, 0.0046), 1), ((0.37, 9.0, 0.0046), 0)])
+def test_the_velocity_derivatives_pole_radius_is_how_the_pid_grows_in_time(gains, delay):
+    """``derivative="velocity"``'s radius is the growth per cycle of the loop that ``PID.step_rate``
+    closes in time on the sampled PHANToM: the analysis models the PID as it runs."""
+    from sim_backends.phantom import EQ5_DENOMINATOR, EQ5_NUMERATOR
+
+    radius = pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, *gains, 1000.0, delay, "velocity")
+    growth = _simulated_growth(EQ5_NUMERATOR, EQ5_DENOMINATOR, *gains, 1000.0, delay)
+    assert growth == pytest.approx(radius, abs=2e-3)
+
+
+def test_a_velocity_derivative_needs_a_plant_whose_velocity_the_effort_does_not_move_at_once():
+    with pytest.raises(ValueError, match="relative degree 2"):
+        pid_pole_radius((1.0,), (1.0, 1.0), 1.0, 0.0, 0.1, 1000.0, derivative="velocity")
+    with pytest.raises(ValueError, match="derivative must be"):
+        pid_pole_radius(EQ5_NUMERATOR, EQ5_DENOMINATOR, 1.0, 0.0, 0.1, 1000.0, derivative="vel")
+
+
+def test_step_is_step_rate_with_the_errors_change_over_a_period():
+    from teleop.pid import PID
+
+    by_change, by_rate = PID(0.5, 2.0, 0.01, 1e-3, 1.0), PID(0.5, 2.0, 0.01, 1e-3, 1.0)
+    last = 0.0
+    for error in (0.1, 0.3, -0.2, 0.05, 2.0, -3.0):
+        assert by_change.step(error) == by_rate.step_rate(error, (error - last) / 1e-3)
+        assert by_change.integral == by_rate.integral and by_change.saturated == by_rate.saturated
+        last = error

@@ -42,6 +42,10 @@ class PIDSpec(Strict):
     kd: float = Field(ge=0.0)
     output_limit: float = Field(gt=0.0, description="effort limit, in the robot's effort unit")
     integral_limit: float | None = Field(None, gt=0.0)
+    derivative: Literal["error", "velocity"] = Field(
+        "error", description="what kd multiplies: the error's change over a period (the paper's PID), or the "
+                             "reference's velocity less the robot's measured one (as the da Vinci Research "
+                             "Kit's PID does): a sample that comes a period late or early is then no jolt")
 
 
 class RoleSpec(Strict):
