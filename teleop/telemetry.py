@@ -114,6 +114,7 @@ class TelemetryWriter:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
 
     def _write_blocks(self) -> None:
+        _lower_this_threads_priority()
         while True:
             item = self._queue.get()
             if item is None:
@@ -140,7 +141,10 @@ class TelemetryWriter:
     def _write_block(self, rows: int, data: bytearray) -> None:
         """The writer thread's work on one block (``rows`` rows of doubles)."""
         block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
-        frame = pl.DataFrame(block, schema=self.columns, orient="row")
+        # from columns, not rows: polars takes a row-major array apart holding the GIL, 3 ms a block
+        # that the control loop waited for (a late cycle at every block on the wall clock); a
+        # column-major copy is taken in a tenth of that
+        frame = pl.DataFrame(np.ascontiguousarray(block.T), schema=self.columns, orient="col")
         frame.write_csv(self._part_path, include_header=False, float_precision=None, null_value="NaN")
         _append_file(self._part_path, self._file)
 
@@ -153,6 +157,25 @@ class TelemetryWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+#: how far below the control loop's priority (nice) the writer's thread runs: where the cores are all
+#: busy (a rig beside the host on two cores), the loop and the rig go first and the formatting waits
+WRITER_NICE = 10
+
+
+def _lower_this_threads_priority() -> None:
+    """Raise the calling thread's nice value by ``WRITER_NICE`` (Linux: each thread has its own;
+    raising it needs no privilege). The threads polars starts for its first write (its pools, made
+    on first use) inherit it: on two cores a CSV block's 4 ms of formatting on both pools' threads
+    had delayed the control loop and the rig by a period or more. Where that is not possible,
+    nothing changes."""
+    try:
+        thread = threading.get_native_id()
+        nice = os.getpriority(os.PRIO_PROCESS, thread)
+        os.setpriority(os.PRIO_PROCESS, thread, min(19, nice + WRITER_NICE))
+    except (AttributeError, OSError):
+        pass
 
 
 class MemoryTelemetryWriter(TelemetryWriter):
