@@ -14,17 +14,23 @@ buses:
     receive_timeout_s: 0.0005        # wait up to half a period for this cycle's answers; later ones count next cycle
 
 controller:
-  # Across processes an answer may come a period or two after its SYNC: vcan_mva's gains (Kp 0.37,
-  # Ki 9, Kd 0.0046) are stable only with none. These keep both PHANToM loops stable with up to two
-  # periods of delay (`teleop tune` margins), at the price of looser tracking.
+  # Across processes an answer may come a period or two after its SYNC, and on a time-sharing
+  # kernel a cycle of the host's now and then starts a few periods late, so the robots have moved
+  # several steps since the last sample. vcan_mva's gains (Kp 0.37, Ki 9, Kd 0.0046) are stable
+  # only with no delay. These are stable with up to four periods of it (teleop.stability), and Kd
+  # acts on the robot's measured velocity (derivative: velocity, as the da Vinci Research Kit's PID
+  # does), not on the error's change over a period, which a late sample turns into a jolt.
   master:
-    pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3}
+    pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3, derivative: velocity}
   slave:
-    pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3}
+    pid: {kp: 0.17, ki: 3.0, kd: 0.0015, output_limit: 1.0e-3, derivative: velocity}
 
 safety:
-  # Across processes on a time-sharing kernel a share of the answers come after the cycle's wait
-  # (README, "The simulated side in a process of its own"): each counts as a lost frame, and the
-  # default limit (none in 100 ms) would latch in the first second. The frames are late, not lost;
-  # the staleness watchdog (5 ms, the default) still bounds how old the data may be.
+  # Two processes on a time-sharing kernel (README, "The simulated side in a process of its own"):
+  # - now and then both stall for a few ms at once, so a reading is 5-6 ms old when the host next
+  #   reads it: the watchdog allows 10 ms here (the default, 5 ms, is for a real-time host);
+  # - a stall's SYNCs are answered after their cycle's wait, each a lost frame, and the default limit
+  #   (none in 100 ms) would latch at the first. The frames are late, not lost, and the watchdog
+  #   still bounds how old the data may be.
+  staleness_limit_s: 0.010
   lost_frames_limit: 80

@@ -7,33 +7,34 @@ tells a rig from real devices. The rig reads the same file and, for each remote 
 - puts the simulated side of the configuration on a python-can virtual bus of its own: the world,
   and each bus device's ``simulated:`` device behind its firmware node, built by the service as
   for a run over the virtual bus (``Service.build_simulated_side``);
-- bridges that virtual bus to the channel's address with python-can-remote's server, which listens
-  on loopback unless the configuration says otherwise with mutual TLS.
+- serves that virtual bus at the channel's address in python-can-remote's wire protocol
+  (``teleop.rig_link.HostLink``: one host at a time, on loopback unless the configuration says
+  otherwise with mutual TLS).
 
-Then it runs on its own clock. The world starts half a period after the host's first SYNC and is
-stepped one control period at a time whenever the wall clock has passed it; the nodes answer each frame as
-it arrives (a SYNC with their state, wrench or position; a command applied to the robot), whatever
-the host's loop is doing. The rig ends on SIGINT or SIGTERM, when the host has gone (no frame for
-``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many frames it
-exchanged.
+Then it runs on the wall clock, in one thread. The world is stepped one control period at a time,
+half a period after each of the host's SYNCs, and on by itself if the SYNCs stop (``Rig.run``); in
+between, the loop waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with
+their state, wrench or position; a command applied to the robot), whatever the host's loop is
+doing. The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no
+SYNC for ``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many
+frames it exchanged.
 """
 
 from __future__ import annotations
 
 import os
+import select
 import signal
-import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import can
 
 from drivers import DeviceState
 from drivers.can import catalog
+from drivers.can.bus import VirtualPath
 from drivers.can.protocol import default_protocol
 from drivers.can.remote import (
     REMOTE_INTERFACE,
@@ -42,7 +43,8 @@ from drivers.can.remote import (
     server_ssl_context,
 )
 from teleop.config import ConfigError, ConfigIssue, LoadedConfig, load_config
-from teleop.service import WALL_SWITCH_INTERVAL_S, Service
+from teleop.rig_link import HostLink
+from teleop.service import Service
 
 #: how long the rig waits for a frame before it looks at its stop flag again, before the first frame
 _IDLE_WAIT_S = 0.1
@@ -55,15 +57,17 @@ class RigResult:
     #: frames on each served bus: from the host (heard by the rig), and from the rig's nodes (their ``tx``)
     frames_from_host: dict[str, int]
     frames_from_nodes: dict[str, int]
-    #: control periods the world was stepped more than one at a time (the rig's own overruns)
-    catch_up_steps: int
+    #: world steps taken a period or more after they were due (the rig's own overruns)
+    late_steps: int
+    #: world steps taken as a SYNC arrived, because the one due half-way before it had not been
+    steps_on_sync: int = 0
 
     def summary(self) -> str:
         buses = ", ".join(f"{name}: {self.frames_from_host[name] + self.frames_from_nodes[name]} frames "
                           f"({self.frames_from_host[name]} from the host, {self.frames_from_nodes[name]} from the nodes)"
                           for name in self.frames_from_host)
         return (f"teleop rig: stopped ({self.stopped_by}) after {self.world_time_s:.3f} s of world time; {buses}; "
-                f"{self.catch_up_steps} period(s) stepped late")
+                f"{self.late_steps} step(s) late, {self.steps_on_sync} taken as a SYNC arrived")
 
 
 def remote_buses(loaded: LoadedConfig) -> dict[str, RemoteChannel]:
@@ -112,8 +116,10 @@ class Rig:
         self.wait_for_host_s = wait_for_host_s
         self.say = say
         self.service = Service(self.loaded, source=self.source)
-        self._servers: list[Any] = []
-        self._wake: dict[str, can.BusABC] = {}
+        self._links: dict[str, HostLink] = {}
+        #: the rig's own endpoint on each served bus's virtual bus: the host's side of the nodes
+        self._bridges: dict[str, can.BusABC] = {}
+        self._bridge_paths: dict[str, VirtualPath] = {}
         #: each served bus's SYNC id: the host is there while its SYNCs come (the nodes' heartbeats do not count)
         protocol = default_protocol()
         self._sync_ids = {protocol.spec(catalog.sync_frame(self.loaded.run.buses[name].frame_layout)).frame_id(0)
@@ -134,54 +140,34 @@ class Rig:
             world.activate()  # build_simulated_side configured it
         firmware.configure()
         firmware.activate()
-        host_frames = self._host_frame_ids()
         for name, remote in self.buses.items():
-            # the rig's own endpoint on its virtual bus, only to wake the loop when a frame from the
-            # host arrives (the nodes' own frames are filtered out: they need no answer)
-            filters = [{"can_id": frame_id, "can_mask": 0x1FFFFFFF, "extended": False} for frame_id in host_frames[name]]
-            self._wake[name] = can.Bus(interface="virtual", channel=virtual_channel(name), can_filters=filters)
-            self._servers.append(self._serve(name, remote))
+            bridge = self._bridges[name] = can.Bus(interface="virtual", channel=virtual_channel(name))
+            path = VirtualPath.of(bridge)
+            assert path is not None  # an unfiltered, unbounded python-can virtual bus
+            self._bridge_paths[name] = path
+            self._links[name] = self._serve(name, remote)
 
-    def _host_frame_ids(self) -> dict[str, set[int]]:
-        """The ids of the frames the host sends on each served bus (SYNC, commands, tare requests), from
-        the network's own DBC: the frames whose sender is the controller."""
-        from drivers.can.network_dbc import CONTROLLER, devices_by_bus, network_database
-
-        rate_hz = self.loaded.run.controller.rate_hz
-        ids = {}
-        for name, (bus, devices) in devices_by_bus(self.loaded.devices, self.loaded.run.buses).items():
-            if name in self.buses:
-                database = network_database(devices, bus, rate_hz, bus_name=name)
-                ids[name] = {message.frame_id for message in database.messages if CONTROLLER in message.senders}
-        return ids
-
-    def _serve(self, name: str, remote: RemoteChannel) -> Any:
-        from can_remote import RemoteServer
-
+    def _serve(self, name: str, remote: RemoteChannel) -> HostLink:
         tls = self.tls[name]
         try:
-            server = RemoteServer(remote.host, remote.port, ssl_context=server_ssl_context(tls) if tls else None,
-                                  interface="virtual", channel=virtual_channel(name))
+            link = HostLink(remote.host, remote.port, server_ssl_context(tls) if tls else None,
+                            channel_info=f"teleop rig {name}, the simulated side of {self.source}")
         except OSError as exc:
             raise ConfigError([ConfigIssue(f"buses.{name}.channel", f"{remote.url}: cannot serve there: {exc}")],
                               self.source) from None
-        thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
-                                  name=f"rig server {name}", daemon=True)
-        thread.start()
-        bound = server.server_address[1]
-        self.say(f"teleop rig: {name} at {remote.scheme}://{remote.host}:{bound}/ "
+        self.say(f"teleop rig: {name} at {remote.scheme}://{remote.host}:{link.port}/ "
                  f"({'mutual TLS' if tls else 'loopback, no TLS'}), the simulated side of {self.source}; "
                  "waiting for the host")
-        return server
+        return link
 
     def close(self) -> None:
-        for server in self._servers:
-            server.shutdown()
-            server.server_close()
-        self._servers.clear()
-        for wake in self._wake.values():
-            wake.shutdown()
-        self._wake.clear()
+        for link in self._links.values():
+            link.close()
+        self._links.clear()
+        for bridge in self._bridges.values():
+            bridge.shutdown()
+        self._bridges.clear()
+        self._bridge_paths.clear()
         self.service.shutdown()
 
     def stop(self, reason: str) -> None:
@@ -189,66 +175,91 @@ class Rig:
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> RigResult:
-        """Run until stopped, the host gone, or no host came (see the module docstring)."""
-        # a frame from the host wakes three threads in turn (the server's receiver, this loop, the
-        # server's sender): each may wait for the GIL up to a switch interval (5 ms by default)
-        previous_switch_interval_s = sys.getswitchinterval()
-        sys.setswitchinterval(WALL_SWITCH_INTERVAL_S)
-        try:
-            return self._run()
-        finally:
-            sys.setswitchinterval(previous_switch_interval_s)
+        """Run until stopped, the host gone, or no host came (see the module docstring).
 
-    def _run(self) -> RigResult:
-        world, firmware = self.service.world, self.service.firmware
-        assert world is not None and firmware is not None  # start() refused anything else
-        wakes = list(self._wake.items())
-        frames = dict.fromkeys(self._wake, 0)
+        The world is stepped a period at a time, half a period after each SYNC: between the host's
+        SYNCs, so that each SYNC's answers are one step on from the last one's. Time-stepped on a
+        grid of its own instead, the world would drift in phase against a host that restarts its
+        period after a late cycle (as ros2_control's loop does), and SYNCs arriving near a step
+        would see it one cycle early and the next late: a repeated sample then a double one, which
+        a PID's derivative takes for a jolt (it rang the PHANToM and its operator's hand by over
+        1 N). If a SYNC comes before the step due since the last one (this loop was late), the
+        step is taken then, before the nodes answer. If the host's SYNCs stop, the world goes on a
+        period at a time, as a heart and a robot would.
+        """
+        world = self.service.world
+        assert world is not None  # start() refused anything else
+        links = list(self._links.items())
+        frames = dict.fromkeys(self._links, 0)
         sync_ids = self._sync_ids
         period_s = self.period_s
         waited_since = time.perf_counter()
-        start_s: float | None = None
-        last_frame_s = waited_since
-        catch_up = 0
+        next_step_s: float | None = None  # None until the host's first SYNC
+        stepped_since_sync = True
+        last_sync_s = waited_since
+        late_steps = steps_on_sync = 0
         while self._stop_reason is None:
             now = time.perf_counter()
-            if start_s is None:
+            if next_step_s is None:
                 timeout_s = _IDLE_WAIT_S
                 if self.wait_for_host_s is not None and now - waited_since > self.wait_for_host_s:
                     self.stop(f"no host came within {self.wait_for_host_s:g} s")
                     break
             else:
-                due = int((now - start_s) / period_s) - round(world.time_s / period_s)
-                catch_up += max(0, due - 1)
-                for _ in range(due):
-                    world.step(period_s)
-                firmware.poll()
-                if now - last_frame_s > self.host_timeout_s:
+                if now >= next_step_s:
+                    while now >= next_step_s:
+                        late_steps += now - next_step_s >= period_s
+                        world.step(period_s)
+                        next_step_s += period_s
+                    stepped_since_sync = True
+                    self._poll_and_answer()
+                if now - last_sync_s > self.host_timeout_s:
                     self.stop(f"the host has gone: no SYNC for {self.host_timeout_s:g} s")
                     break
-                timeout_s = max(0.0, start_s + world.time_s + period_s - time.perf_counter())
-            heard = synced = 0
-            for index, (name, wake) in enumerate(wakes):
-                # the first bus is waited on; a second one's frames wait at most until the next period
-                message = wake.recv(timeout_s if index == 0 else 0.0)
-                while message is not None:
-                    frames[name] += 1
-                    heard += 1
-                    synced += message.arbitration_id in sync_ids
-                    message = wake.recv(0.0)
-            if synced:
-                last_frame_s = time.perf_counter()
-                if start_s is None:
-                    # The world's time 0 is half a period after the host's first SYNC, and it steps
-                    # at that phase: between the host's SYNCs, not as one arrives (a step holds the
-                    # GIL that the server's thread needs to hand the SYNC on)
-                    start_s = last_frame_s + 0.5 * period_s
-                    self.say("teleop rig: the host's first SYNC: the world runs")
+                timeout_s = max(0.0, next_step_s - time.perf_counter())
+            waiting = [sock for _, link in links for sock in link.sockets()]
+            buffered = any(link.pending() for _, link in links)
+            ready = select.select(waiting, [], [], 0.0 if buffered else timeout_s)[0]
+            heard = 0
+            for name, link in links:
+                received = link.serve(ready)
+                bridge = self._bridge_paths[name]
+                for message in received:
+                    if message.arbitration_id in sync_ids:
+                        last_sync_s = time.perf_counter()
+                        if next_step_s is None:
+                            self.say("teleop rig: the host's first SYNC: the world runs")
+                        elif not stepped_since_sync:
+                            world.step(period_s)  # the step due since the last SYNC, before the answers
+                            steps_on_sync += 1
+                        next_step_s = last_sync_s + 0.5 * period_s
+                        stepped_since_sync = False
+                    bridge.send(message)
+                frames[name] += len(received)
+                heard += len(received)
+                self._say_refusals(name, link)
+                if link.gone is not None and link.served:
+                    self.stop(f"the host has gone: {link.gone}")
             if heard:
-                firmware.poll()
+                self._poll_and_answer()
         from_nodes = self._frames_from_nodes()
         return RigResult(self._stop_reason or "stopped", world.time_s, frames,
-                         {name: from_nodes.get(name, 0) for name in frames}, catch_up)
+                         {name: from_nodes.get(name, 0) for name in frames}, late_steps, steps_on_sync)
+
+    def _poll_and_answer(self) -> None:
+        """The nodes answer what reached them (and send what is due), and the answers go to the hosts."""
+        firmware = self.service.firmware
+        assert firmware is not None
+        firmware.poll()
+        for name, link in self._links.items():
+            answers = self._bridge_paths[name].take()
+            if answers:
+                link.send(answers)
+
+    def _say_refusals(self, name: str, link: HostLink) -> None:
+        for reason in link.refused:
+            self.say(f"teleop rig: {name}: refused a host: {reason}")
+        link.refused.clear()
 
     def _frames_from_nodes(self) -> dict[str, int]:
         """Frames the rig's nodes sent, per served bus (their ``tx`` counters, by the bus their device is on)."""
@@ -258,7 +269,7 @@ class Rig:
         sent: dict[str, int] = {}
         for device, config in self.loaded.devices.items():
             bus = getattr(config, "bus", None)
-            if isinstance(bus, str) and bus in self._wake:
+            if isinstance(bus, str) and bus in self._links:
                 sent[bus] = sent.get(bus, 0) + int(counters.get(f"{device}.tx", 0))
         return sent
 

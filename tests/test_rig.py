@@ -123,30 +123,51 @@ def metrics(out: Path) -> dict[str, object]:
 
 
 # -- the host against a rig ------------------------------------------------------------------------
-def test_host_runs_against_the_rig_and_every_device_answers(tmp_path: Path) -> None:
-    """The transport across processes: a host run against the rig completes, every device answers
-    nearly every SYNC, the heart moves in the host's telemetry, and the rig says what it exchanged.
+#: scenario 1 up to 2.5 s into its firm contact (which starts near 10.03 s)
+SCENARIO_S = 12.5
+#: rig_mva itself, every device in this process, on the lockstep clock
+LOCKSTEP = ["buses.can0.interface=virtual", "buses.can0.channel=rig-test-lockstep", "clock=lockstep"]
 
-    The supervisor is off here: scenario 1's closed loop is not stable across processes on this
-    machine yet (README, "The simulated side in a process of its own"), and this test is about the
-    frames. The supervisor's reaction to a rig that dies or hangs is tested below, with it on.
+
+def test_scenario_1_across_processes_is_the_lockstep_runs(tmp_path: Path) -> None:
+    """configs/rig_mva.yaml with the world and the nodes in a rig process: the host's run completes
+    with contact, firm contact, and the HFCS ratio, the force tracking and the largest hand force of
+    the same file run on the lockstep clock in one process; every device answered nearly every SYNC,
+    the heart moved in the host's telemetry, and the rig says what it exchanged.
+
+    The supervisor is off in both runs: on a time-sharing kernel, across two processes on two cores,
+    a stall of 5 ms now and then latches it in one run in four (README, "The simulated side in a
+    process of its own"), and this test is about the control across processes. The supervisor's
+    reactions to a rig that dies or hangs are tested below, with it on.
     """
     with rig_process("--host-timeout", "1") as (rig, port):
-        status, out = finished(host(port, tmp_path / "host", "duration_s=3", "safety.enabled=false"))
+        status, out = finished(host(port, tmp_path / "host", f"duration_s={SCENARIO_S}", "safety.enabled=false"))
         assert status == 0, out
         rig_status = rig.finish(30)
     assert rig_status == 0, rig.lines
+    lockstep = subprocess.run([*TELEOP, "run", RIG_CONFIG, "--out", str(tmp_path / "lockstep"), "--no-plots",
+                               "--no-progress", *[arg for o in (*LOCKSTEP, f"duration_s={SCENARIO_S}",
+                                                               "safety.enabled=false") for arg in ("--set", o)]],
+                              check=False, cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
+    assert lockstep.returncode == 0, lockstep.stdout + lockstep.stderr
+    across, alone = metrics(tmp_path / "host"), metrics(tmp_path / "lockstep")
+    assert across["contact_episodes"] >= 1 and across["firm_contact_s"] > 2.0
+    assert abs(across["firm_contact_s"] - alone["firm_contact_s"]) < 0.1
+    assert across["hfcs_ratio"] == pytest.approx(alone["hfcs_ratio"], abs=0.03)
+    assert across["force_mae_n"] == pytest.approx(alone["force_mae_n"], abs=0.03)
+    assert across["max_fh_n"] < 2.0 * alone["max_fh_n"]
+
     summary = next(line for line in rig.lines if line.startswith("teleop rig: stopped"))
     assert "the host has gone" in summary
     from_host, from_nodes = map(int, re.search(r"\((\d+) from the host, (\d+) from the nodes\)", summary).groups())
+    cycles = round(SCENARIO_S * 1000)
     # every cycle the host sends a SYNC and a command per robot, and every node answers each SYNC
-    assert from_host >= 3 * 3000
-    assert from_nodes >= 5 * 3000
+    assert from_host >= 3 * cycles
+    assert from_nodes >= 5 * cycles
     health = json.loads((tmp_path / "host" / "health.json").read_text())
     for device in ("master_robot", "slave_robot", "master_sensor", "slave_sensor", "heart_tracker"):
-        assert health[device]["counters"]["rx_ok"] >= 0.9 * 3000, (device, health[device]["counters"])
-    result = metrics(tmp_path / "host")
-    assert result["frame_round_trip_p50_s"] is not None and 0 < result["frame_round_trip_p50_s"] < 0.01
+        assert health[device]["counters"]["rx_ok"] >= 0.99 * cycles, (device, health[device]["counters"])
+    assert 0 < across["frame_round_trip_p50_s"] < 0.001
     telemetry = (tmp_path / "host" / "telemetry.csv").read_text().splitlines()
     header = telemetry[0].split(",")
     heart = [float(row.split(",")[header.index("heart_position_m")]) for row in telemetry[1:]]
@@ -175,7 +196,9 @@ def test_rig_ends_when_the_host_is_killed(tmp_path: Path) -> None:
         status = rig.finish(20)
         ended_after_s = time.monotonic() - killed_at
     assert status == 0, rig.lines
-    assert any("the host has gone: no SYNC for 1 s" in line for line in rig.lines), rig.lines
+    # a killed process's socket closes (a reset, if it had frames unread)
+    assert any(re.search(r"the host has gone: its connection (closed without a goodbye|was reset) \(the host was killed",
+                         line) for line in rig.lines), rig.lines
     assert ended_after_s < 15.0
     assert any(re.search(r"\d+ frames \(\d+ from the host", line) for line in rig.lines), rig.lines
 
