@@ -12,8 +12,7 @@ tells a rig from real devices. The rig reads the same file and, for each remote 
   otherwise with mutual TLS).
 
 Then it runs on the wall clock, in one thread. The world is stepped one control period at a time,
-half a period after each of the host's SYNCs, and on by itself if the SYNCs stop (``Rig.run``); in
-between, the loop waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with
+as each cycle's commands come, and on by itself if they do not (``Rig.run``); in between, the loop waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with
 their state, wrench or position; a command applied to the robot), whatever the host's loop is
 doing. The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no
 SYNC for ``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many
@@ -124,7 +123,23 @@ class Rig:
         protocol = default_protocol()
         self._sync_ids = {protocol.spec(catalog.sync_frame(self.loaded.run.buses[name].frame_layout)).frame_id(0)
                           for name in self.buses}
+        #: the frames the host sends every cycle but the SYNC, per served bus: the robots' commands
+        self._command_ids = self._cyclic_commands()
         self._stop_reason: str | None = None
+
+    def _cyclic_commands(self) -> dict[str, frozenset[int]]:
+        """The ids of the frames the host sends each cycle besides the SYNC (the robots' commands),
+        from the network's own DBC: the cyclic frames whose sender is the controller."""
+        from drivers.can.network_dbc import CONTROLLER, devices_by_bus, network_database
+
+        rate_hz = self.loaded.run.controller.rate_hz
+        commands = {}
+        for name, (bus, devices) in devices_by_bus(self.loaded.devices, self.loaded.run.buses).items():
+            if name in self.buses:
+                database = network_database(devices, bus, rate_hz, bus_name=name)
+                commands[name] = frozenset(m.frame_id for m in database.messages
+                                           if CONTROLLER in m.senders and m.cycle_time and m.frame_id not in self._sync_ids)
+        return commands
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -177,25 +192,28 @@ class Rig:
     def run(self) -> RigResult:
         """Run until stopped, the host gone, or no host came (see the module docstring).
 
-        The world is stepped a period at a time, half a period after each SYNC: between the host's
-        SYNCs, so that each SYNC's answers are one step on from the last one's. Time-stepped on a
-        grid of its own instead, the world would drift in phase against a host that restarts its
-        period after a late cycle (as ros2_control's loop does), and SYNCs arriving near a step
-        would see it one cycle early and the next late: a repeated sample then a double one, which
-        a PID's derivative takes for a jolt (it rang the PHANToM and its operator's hand by over
-        1 N). If a SYNC comes before the step due since the last one (this loop was late), the
-        step is taken then, before the nodes answer. If the host's SYNCs stop, the world goes on a
-        period at a time, as a heart and a robot would.
+        The world is stepped a period at a time, as the lockstep loop steps it: once the cycle's
+        commands have come (every robot's, after the SYNC), with them applied. Each SYNC's answers
+        are then one step on from the last one's, and a command acts from the step after it comes,
+        as on the lockstep clock (and as a real robot applies it when it comes). Stepped on a grid
+        of its own instead, half-way between SYNCs, a command that came after the half-way step
+        waited a whole period, and the grid drifted in phase against a host that restarts its
+        period after a late cycle (as ros2_control's loop does): a repeated sample then a double
+        one, which a PID's derivative takes for a jolt. Where a cycle's commands do not all come,
+        the world does not wait: it steps as the next SYNC arrives, before the nodes answer it, and
+        if the SYNCs stop, on its own a period at a time (as a heart and a robot would).
         """
         world = self.service.world
         assert world is not None  # start() refused anything else
         links = list(self._links.items())
         frames = dict.fromkeys(self._links, 0)
         sync_ids = self._sync_ids
+        command_ids = self._command_ids
         period_s = self.period_s
         waited_since = time.perf_counter()
-        next_step_s: float | None = None  # None until the host's first SYNC
+        next_step_s: float | None = None  # the world's own step, if the host's frames do not make it; None before the first SYNC
         stepped_since_sync = True
+        commands_due: dict[str, set[int]] = {name: set() for name in self._links}  # this cycle's, not yet come
         last_sync_s = waited_since
         late_steps = steps_on_sync = 0
         while self._stop_reason is None:
@@ -207,7 +225,7 @@ class Rig:
                     break
             else:
                 if now >= next_step_s:
-                    while now >= next_step_s:
+                    while now >= next_step_s:  # the host's cycle did not step it: on its own
                         late_steps += now - next_step_s >= period_s
                         world.step(period_s)
                         next_step_s += period_s
@@ -225,16 +243,30 @@ class Rig:
                 received = link.serve(ready)
                 bridge = self._bridge_paths[name]
                 for message in received:
-                    if message.arbitration_id in sync_ids:
+                    frame_id = message.arbitration_id
+                    if frame_id in sync_ids:
                         last_sync_s = time.perf_counter()
                         if next_step_s is None:
                             self.say("teleop rig: the host's first SYNC: the world runs")
                         elif not stepped_since_sync:
-                            world.step(period_s)  # the step due since the last SYNC, before the answers
+                            world.step(period_s)  # the step its commands would have made, before the answers
                             steps_on_sync += 1
-                        next_step_s = last_sync_s + 0.5 * period_s
+                        # on its own, half a period after this cycle's commands are due at the latest
+                        next_step_s = last_sync_s + 1.5 * period_s
                         stepped_since_sync = False
+                        for due_name, due in commands_due.items():
+                            due.update(command_ids[due_name])
                     bridge.send(message)
+                    due = commands_due[name]
+                    if frame_id in due:
+                        due.discard(frame_id)
+                        if not stepped_since_sync and not any(commands_due.values()):
+                            # the cycle's commands have all come: applied, then the step, as the
+                            # lockstep loop makes it (before any later frame, a next SYNC, is answered)
+                            self._poll_and_answer()
+                            world.step(period_s)
+                            stepped_since_sync = True
+                            next_step_s = time.perf_counter() + 1.5 * period_s
                 frames[name] += len(received)
                 heard += len(received)
                 self._say_refusals(name, link)
