@@ -328,7 +328,7 @@ class Service:
             # writer) holds it, CPython makes the loop wait a whole switch interval (5 ms by default)
             # before it asks for it back. A short one bounds that wait well within a period.
             sys.setswitchinterval(WALL_SWITCH_INTERVAL_S)
-            self._read_once_before_the_loop()
+            self._read_before_the_loop()
         start = time.perf_counter()
         try:
             loop.run(cycles, period, run.clock == "wall", progress)
@@ -368,27 +368,33 @@ class Service:
     #: without reading its file back
     telemetry_observer: Callable[[Any], None] | None = None
 
-    def _read_once_before_the_loop(self) -> None:
-        """Wall clock: one SYNC, and every device read once, just before the first cycle.
+    def _read_before_the_loop(self) -> None:
+        """Wall clock: a SYNC, and every device read, just before the first cycle.
 
         A node answers only a SYNC, so what the devices hold from start-up (the tare, activation) is
         older than the supervisor's staleness limit by the time the loop starts; if the first cycle's
         own answers then come after its wait (a rig in another process, a busy bus), its data would
         be stale and the supervisor would latch at cycle 0. Read this way, they are at most the
         start-up's few milliseconds old. As ros2_control reads its hardware before the first update.
+        Three times, a period apart: the first exchange across processes is the slowest (each side's
+        first pass through its code), and one answered late left the start-up's data in place (a
+        latch at cycle 0 on the rig, 12.8 ms old, in one run of three).
         """
         cycle_start = self._cycle_start()
         if cycle_start is None:
             return
-        cycle_start()
-        if self.firmware is not None:
-            self.firmware.poll()
-        self.master.read_state()
-        self.slave.read_state()
-        self.master_sensor.read_wrench()
-        self.slave_sensor.read_wrench()
-        if self.heart_tracker is not None:
-            self.heart_tracker.read_position()
+        for attempt in range(_READS_BEFORE_THE_LOOP):
+            if attempt:
+                time.sleep(self.run_config.controller.period_s)
+            cycle_start()
+            if self.firmware is not None:
+                self.firmware.poll()
+            self.master.read_state()
+            self.slave.read_state()
+            self.master_sensor.read_wrench()
+            self.slave_sensor.read_wrench()
+            if self.heart_tracker is not None:
+                self.heart_tracker.read_position()
 
     def _telemetry_writer(self, path: Path | None, faults: list[SafetyFault]) -> TelemetryWriter | None:
         telemetry = self.run_config.telemetry
@@ -457,6 +463,8 @@ _CONSTRUCTOR_ERRORS = (ValueError, TypeError, ArithmeticError, DeviceError)
 
 #: the GIL's switch interval during a wall-clock run (see Service.run)
 WALL_SWITCH_INTERVAL_S = 100e-6
+#: SYNC-and-read exchanges before a wall-clock run's first cycle (Service._read_before_the_loop)
+_READS_BEFORE_THE_LOOP = 3
 
 
 def _let_python_run() -> None:
