@@ -383,7 +383,7 @@ class Service:
         cycle_start = self._cycle_start()
         if cycle_start is None:
             return
-        for attempt in range(_READS_BEFORE_THE_LOOP):
+        for attempt in range(READS_BEFORE_THE_LOOP):
             if attempt:
                 time.sleep(self.run_config.controller.period_s)
             cycle_start()
@@ -464,7 +464,7 @@ _CONSTRUCTOR_ERRORS = (ValueError, TypeError, ArithmeticError, DeviceError)
 #: the GIL's switch interval during a wall-clock run (see Service.run)
 WALL_SWITCH_INTERVAL_S = 100e-6
 #: SYNC-and-read exchanges before a wall-clock run's first cycle (Service._read_before_the_loop)
-_READS_BEFORE_THE_LOOP = 3
+READS_BEFORE_THE_LOOP = 3
 
 
 def _let_python_run() -> None:

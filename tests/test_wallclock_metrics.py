@@ -18,7 +18,7 @@ from drivers.histogram import Histogram
 from teleop.cli import main
 from teleop.config import load_config
 from teleop.loop import MARKS, PARTS
-from teleop.service import WALL_CLOCK_METRICS, RunResult, Service
+from teleop.service import READS_BEFORE_THE_LOOP, WALL_CLOCK_METRICS, RunResult, Service
 
 ROOT = Path(__file__).resolve().parents[1]
 VCAN = ROOT / "configs" / "vcan_mva.yaml"
@@ -105,7 +105,8 @@ def test_a_wall_clock_run_over_the_virtual_bus_has_every_figure():
     with service:
         result = service.run(None)
     assert result.lateness is not None and result.lateness.count == result.cycles == 200
-    assert result.round_trip is not None and 190 <= result.round_trip.count <= 200  # the last cycle counts at no SYNC
+    # the SYNCs of the exchanges before the first cycle count too; the last cycle's counts at no SYNC
+    assert result.round_trip is not None and 190 <= result.round_trip.count <= 200 + READS_BEFORE_THE_LOOP
     _check_wall_figures(result.wall_clock_metrics(0.001), bus=True)
 
 
