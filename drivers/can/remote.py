@@ -2,7 +2,8 @@
 
 ``teleop rig`` serves the simulated side of a configuration (its world, and each bus device's
 ``simulated:`` device behind its firmware node) on a python-can virtual bus inside its own process,
-and bridges that bus to the network with python-can-remote's server (CAN frames over a WebSocket).
+and serves that bus at the channel's address in python-can-remote's wire format (CAN frames over a
+WebSocket; ``teleop.rig_link``).
 The host opens the same bus as ``interface: remote, channel: ws://127.0.0.1:54701/``: a python-can
 interface like any other, so the proxies, the SYNC master and the recorders do not know the
 difference, and only the ``buses:`` block tells a rig from hardware.
