@@ -22,7 +22,7 @@ rate), with its telemetry written to a temporary directory (as ``teleop run`` do
 ``--rig``: the configuration's simulated side runs in a process of its own, ``teleop rig CONFIG``
 (started here, on the same ``--set`` overrides, and stopped by its pid), which this run drives over
 its remote buses, as ``teleop run`` would: for ``configs/rig_mva.yaml``. The rig's own summary
-(frames exchanged, periods it stepped late) is printed after the run.
+(frames exchanged, world steps taken late or as a SYNC arrived) is printed after the run.
 
 ``--live``: with the live view served on 127.0.0.1 to one subscribed client that reads every
 message (a process of its own, ``bench_lockstep.py --client``): run it with and without to compare

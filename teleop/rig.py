@@ -12,9 +12,9 @@ tells a rig from real devices. The rig reads the same file and, for each remote 
   otherwise with mutual TLS).
 
 Then it runs on the wall clock, in one thread. The world is stepped one control period at a time,
-as each cycle's commands come, and on by itself if they do not (``Rig.run``); in between, the loop waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with
-their state, wrench or position; a command applied to the robot), whatever the host's loop is
-doing. The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no
+as each cycle's commands come, and on by itself if they do not (``Rig.run``); in between, the loop
+waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with their
+state, wrench or position; a command applied to the robot), whatever the host's loop is doing. The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no
 SYNC for ``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many
 frames it exchanged.
 """
@@ -58,7 +58,7 @@ class RigResult:
     frames_from_nodes: dict[str, int]
     #: world steps taken a period or more after they were due (the rig's own overruns)
     late_steps: int
-    #: world steps taken as a SYNC arrived, because the one due half-way before it had not been
+    #: world steps taken as a SYNC arrived, because the cycle before it had not sent all its commands
     steps_on_sync: int = 0
 
     def summary(self) -> str:
@@ -211,7 +211,8 @@ class Rig:
         command_ids = self._command_ids
         period_s = self.period_s
         waited_since = time.perf_counter()
-        next_step_s: float | None = None  # the world's own step, if the host's frames do not make it; None before the first SYNC
+        #: when the world steps on its own if the host's frames do not step it first (None: no SYNC yet)
+        next_step_s: float | None = None
         stepped_since_sync = True
         commands_due: dict[str, set[int]] = {name: set() for name in self._links}  # this cycle's, not yet come
         last_sync_s = waited_since
@@ -251,7 +252,7 @@ class Rig:
                         elif not stepped_since_sync:
                             world.step(period_s)  # the step its commands would have made, before the answers
                             steps_on_sync += 1
-                        # on its own, half a period after this cycle's commands are due at the latest
+                        # if this cycle's commands do not all come, on its own 1.5 periods after the SYNC
                         next_step_s = last_sync_s + 1.5 * period_s
                         stepped_since_sync = False
                         for due_name, due in commands_due.items():

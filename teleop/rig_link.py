@@ -166,7 +166,7 @@ class HostLink:
                 event = protocol.recv(0.0)
                 if isinstance(event, can.Message):
                     received.append(event)  # other events (a periodic task's request) are not served
-        except (WebsocketClosed, OSError, can.CanError) as exc:
+        except (WebsocketClosed, OSError, ValueError, can.CanError) as exc:  # ValueError: text that is not JSON
             self._drop(why_gone(exc))
         return received
 
