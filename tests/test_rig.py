@@ -135,10 +135,10 @@ def test_scenario_1_across_processes_is_the_lockstep_runs(tmp_path: Path) -> Non
     the same file run on the lockstep clock in one process; every device answered nearly every SYNC,
     the heart moved in the host's telemetry, and the rig says what it exchanged.
 
-    The supervisor is off in both runs: on a time-sharing kernel, across two processes on two cores,
-    a stall of 5 ms now and then latches it in one run in four (README, "The simulated side in a
-    process of its own"), and this test is about the control across processes. The supervisor's
-    reactions to a rig that dies or hangs are tested below, with it on.
+    The supervisor is off in both runs: across processes, with these delay-tolerant gains, about one
+    run in five ends in a retreat on a tissue-force step just over its 1 N check (README, "The
+    simulated side in a process of its own"), and this test is about the control across processes.
+    The supervisor's reactions to a rig that dies or hangs are tested below, with it on.
     """
     with rig_process("--host-timeout", "1") as (rig, port):
         status, out = finished(host(port, tmp_path / "host", f"duration_s={SCENARIO_S}", "safety.enabled=false"))
