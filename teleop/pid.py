@@ -3,9 +3,10 @@
 Discretized as the stability analysis (``teleop.stability``) assumes: rectangular integral,
 backward-difference derivative of the error (``step``); or, where the configuration says
 ``derivative: velocity``, the error's rate given as the reference's velocity less the robot's
-measured one (``step_rate``, as the da Vinci Research Kit's PID takes it). The output saturates at ``output_limit``; anti-windup
-by conditional integration: while the output is saturated, the integral does not grow in the
-direction that deepens the saturation, and it is always bounded by ``integral_limit``.
+measured one (``step_rate``, as the da Vinci Research Kit's PID takes it). The output saturates
+at ``output_limit``; anti-windup by conditional integration: while the output is saturated, the
+integral does not grow in the direction that deepens the saturation, and it is always bounded by
+``integral_limit``.
 """
 
 from __future__ import annotations

@@ -14,9 +14,10 @@ tells a rig from real devices. The rig reads the same file and, for each remote 
 Then it runs on the wall clock, in one thread. The world is stepped one control period at a time,
 as each cycle's commands come, and on by itself if they do not (``Rig.run``); in between, the loop
 waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with their
-state, wrench or position; a command applied to the robot), whatever the host's loop is doing. The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no
-SYNC for ``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many
-frames it exchanged.
+state, wrench or position; a command applied to the robot), whatever the host's loop is doing.
+The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no SYNC for
+``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many frames it
+exchanged.
 """
 
 from __future__ import annotations
