@@ -61,16 +61,18 @@ class TelemetryWriter:
         self._pack_row = struct.Struct(f"{self._width}d").pack_into
         self._row_bytes = 8 * self._width
         self._block_bytes = block_rows * self._row_bytes
-        self._buffer = bytearray(self._block_bytes)  # the block being filled, row after row
+        self._buffer = self._new_buffer()  # the block being filled, row after row
         self._filled = 0  # bytes of it filled
-        self._queue: queue.Queue[tuple[int, bytearray] | None] = queue.Queue(maxsize=64)
+        self._queue: queue.Queue[tuple[int, np.ndarray] | None] = queue.Queue(maxsize=64)
         self._error: BaseException | None = None
         self._closed = False
         self._open()
         self._thread: threading.Thread | None = None
         if self.threaded:
+            self._ready = threading.Event()
             self._thread = threading.Thread(target=self._write_blocks, name="telemetry-writer", daemon=True)
             self._thread.start()
+            self._ready.wait()  # warmed up (_warm_up): the loop, which starts next, is not kept waiting
 
     def append(self, row: list[float] | tuple[float, ...]) -> None:
         """Record ``row``, one value per column (the values are copied: ``row`` may be reused)."""
@@ -90,15 +92,20 @@ class TelemetryWriter:
             raise RuntimeError(f"telemetry writer failed: {self._error}") from self._error
         filled = self._filled
         if filled:
-            block = self._buffer
-            del block[filled:]  # the rows of a partial block only
-            self._buffer = bytearray(self._block_bytes)
+            block = self._buffer[:filled]  # the rows of a partial block only
+            self._buffer = self._new_buffer()
             self._filled = 0
             rows = filled // self._row_bytes
             if self._thread is None:
                 self._keep_block(rows, block)
             else:
                 self._queue.put((rows, block))
+
+    def _new_buffer(self) -> np.ndarray:
+        # not bytearray(n): that zeroes the block (2 MB of the default columns) at once, faulting in
+        # every page, 1.4 ms of the cycle that hands a block over (a late cycle every 4 s at 1 kHz);
+        # np.empty leaves the pages to fault in one at a time as rows are packed, microseconds each
+        return np.empty(self._block_bytes, dtype=np.uint8)
 
     def close(self) -> None:
         """Write everything still buffered and close the file. Safe to call twice."""
@@ -115,6 +122,12 @@ class TelemetryWriter:
 
     def _write_blocks(self) -> None:
         _lower_this_threads_priority()
+        try:
+            self._warm_up()
+        except BaseException as exc:  # surfaced to the loop at its first flush
+            self._error = exc
+        finally:
+            self._ready.set()
         while True:
             item = self._queue.get()
             if item is None:
@@ -125,7 +138,7 @@ class TelemetryWriter:
                 self._error = exc
                 return
 
-    def _keep_block(self, rows: int, data: bytearray) -> None:
+    def _keep_block(self, rows: int, data: np.ndarray) -> None:
         self._write_block(rows, data)
         self.rows_written += rows
         if self.on_block is not None:
@@ -138,7 +151,15 @@ class TelemetryWriter:
         self._file.write((",".join(self.columns) + "\n").encode())
         self._file.flush()
 
-    def _write_block(self, rows: int, data: bytearray) -> None:
+    def _warm_up(self) -> None:
+        """On the writer's thread, before the loop: a row written as a block is, to the scratch file
+        only. polars' first write does once-only work holding the GIL (1.4 ms, while the loop waited
+        for it at the first block) and starts its pools' threads, which inherit this one's nice."""
+        row = np.zeros((self._width, 1))
+        pl.DataFrame(row, schema=self.columns, orient="col").write_csv(
+            self._part_path, include_header=False, float_precision=None, null_value="NaN")
+
+    def _write_block(self, rows: int, data: np.ndarray) -> None:
         """The writer thread's work on one block (``rows`` rows of doubles)."""
         block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
         # from columns, not rows: polars takes a row-major array apart holding the GIL, 3 ms a block
@@ -194,7 +215,7 @@ class MemoryTelemetryWriter(TelemetryWriter):
     def _open(self) -> None:
         pass
 
-    def _write_block(self, rows: int, data: bytearray) -> None:
+    def _write_block(self, rows: int, data: np.ndarray) -> None:
         self._blocks.append(np.frombuffer(data, dtype=np.float64).reshape(rows, self._width))
 
     def _finish(self) -> None:
@@ -267,7 +288,10 @@ class McapTelemetryWriter(TelemetryWriter):
         self._pipe = self._process.stdin
         pipe_records.send(self._pipe, pipe_records.HEADER, pipe_records.header(self.columns, self.force_scale))
 
-    def _write_block(self, rows: int, data: bytearray) -> None:
+    def _warm_up(self) -> None:
+        """Nothing to warm up: the recorder's process formats the blocks, not this thread."""
+
+    def _write_block(self, rows: int, data: np.ndarray) -> None:
         pipe_records.send(self._pipe, pipe_records.ROWS, data)
         self._send_faults()
         self._pipe.flush()
