@@ -175,8 +175,12 @@ def build_description() -> str:
 
 def fallback_warning() -> str | None:
     """A warning line for ``teleop run`` when the compiled build failed at install, else None."""
-    compiled, _ = compiled_modules()
     record = read_build_record()
-    if compiled or record is None or record.get("build") != "fallback":
+    if record is None or record.get("build") != "fallback":
+        return None
+    # only now: compiled_modules imports every per-cycle module, python-can's and cantools' among
+    # them, 60 ms that a run of the simulation alone would spend for nothing
+    compiled, _ = compiled_modules()
+    if compiled:
         return None
     return f"warning: {fallback_message(record.get('error'))}"

@@ -323,11 +323,14 @@ class Service:
         gc_was_enabled = gc.isenabled()
         gc.disable()
         switch_interval_s = sys.getswitchinterval()
+        # A thread that wants the GIL waits a whole switch interval (5 ms by default) before CPython
+        # asks the holder for it. On the wall clock the loop wakes from each cycle's sleep needing
+        # it, while the telemetry writer may hold it; in lockstep the loop never lets go of it, and
+        # the writer, which takes it several times a block, fell behind by 50-60 of a run's 98
+        # blocks (finished only after the loop, a fifth of a second the user waited). A short one
+        # bounds both waits.
+        sys.setswitchinterval(RUN_SWITCH_INTERVAL_S)
         if run.clock == "wall":
-            # The loop wakes from each cycle's sleep needing the GIL: if another thread (the telemetry
-            # writer) holds it, CPython makes the loop wait a whole switch interval (5 ms by default)
-            # before it asks for it back. A short one bounds that wait well within a period.
-            sys.setswitchinterval(WALL_SWITCH_INTERVAL_S)
             self._read_before_the_loop()
         start = time.perf_counter()
         try:
@@ -461,8 +464,8 @@ class Service:
 _CONSTRUCTOR_ERRORS = (ValueError, TypeError, ArithmeticError, DeviceError)
 
 
-#: the GIL's switch interval during a wall-clock run (see Service.run)
-WALL_SWITCH_INTERVAL_S = 100e-6
+#: the GIL's switch interval during a run (see Service.run)
+RUN_SWITCH_INTERVAL_S = 100e-6
 #: SYNC-and-read exchanges before a wall-clock run's first cycle (Service._read_before_the_loop)
 READS_BEFORE_THE_LOOP = 3
 

@@ -15,6 +15,7 @@ from drivers import DeviceState
 from teleop import analysis
 from teleop.config import load_config
 from teleop.loop import CHECKPOINT_EVERY, ControlLoop
+from teleop import service as service_module
 from teleop.service import Service
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,6 +35,21 @@ def test_service_owns_the_device_lifecycle():
     assert result.cycles == 100 and result.stopped_by is None
     service.shutdown()
     assert all(d.state is DeviceState.FINALIZED for d in devices)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "wall"])
+def test_the_gil_switch_interval_is_short_during_the_loop_and_restored_after(clock: str) -> None:
+    """A thread waiting for the GIL waits a switch interval before CPython asks for it: during the
+    loop it is RUN_SWITCH_INTERVAL_S (the telemetry writer kept up, the loop woke on time), after
+    it what it was."""
+    seen: list[float] = []
+    before = sys.getswitchinterval()
+    with Service(load_config(MVA, ["duration_s=0.05", f"clock={clock}", "telemetry.enabled=false"])) as service:
+        service.run(None, progress=lambda done, total: seen.append(sys.getswitchinterval()))
+    during, after = seen[:-1], seen[-1]  # the last call reports the finished run, after the loop
+    assert during and all(s == pytest.approx(service_module.RUN_SWITCH_INTERVAL_S, rel=1e-6) for s in during)
+    assert after == before and service_module.RUN_SWITCH_INTERVAL_S < before
+    assert sys.getswitchinterval() == before
 
 
 def test_wall_clock_mode_paces_the_loop_at_the_configured_rate():
