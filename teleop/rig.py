@@ -15,13 +15,15 @@ Then it runs on the wall clock, in one thread. The world is stepped one control 
 as each cycle's commands come, and on by itself if they do not (``Rig.run``); in between, the loop
 waits on the hosts' sockets, and the nodes answer each frame as it arrives (a SYNC with their
 state, wrench or position; a command applied to the robot), whatever the host's loop is doing.
-The rig ends on SIGINT or SIGTERM, when the host has gone (its connection closed, or no SYNC for
-``host_timeout_s``), or when no host came within ``wait_for_host_s``, and says how many frames it
-exchanged.
+The configuration's ``realtime:`` section applies to the rig's loop as to the host's (give each its
+own CPU with ``--set realtime.cpu_affinity=[N]``). The rig ends on SIGINT or SIGTERM, when the
+host has gone (its connection closed, or no SYNC for ``host_timeout_s``), or when no host came
+within ``wait_for_host_s``, and says how many frames it exchanged.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import select
 import signal
@@ -42,6 +44,7 @@ from drivers.can.remote import (
     parse_remote_channel,
     server_ssl_context,
 )
+from teleop import realtime
 from teleop.config import ConfigError, ConfigIssue, LoadedConfig, load_config
 from teleop.rig_link import HostLink
 from teleop.service import Service
@@ -316,7 +319,20 @@ def run_rig(config: str | Path, overrides: list[str] | None = None, *, host_time
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         rig.start()
-        result = rig.run()
+        # the config's realtime: section, on the rig's loop as on the host's (teleop.realtime; a
+        # refusal is the same exit 2 naming the option): a host at SCHED_FIFO otherwise waits on
+        # answers from a rig that any time-sharing thread of the machine can hold up
+        undo_realtime = realtime.apply(rig.loaded.run.realtime, rig.source)
+        # what the rig built is not scanned by the cyclic collector while it runs: a full collection
+        # then walks only what the loop made since, not the world, the nodes and python-can; unlike
+        # the host's loop, the rig's (sockets, JSON) is not kept free of reference cycles, so the
+        # collector stays on for what it makes
+        gc.freeze()
+        try:
+            result = rig.run()
+        finally:
+            gc.unfreeze()
+            undo_realtime()
     finally:
         rig.close()
         for sig, handler in previous.items():

@@ -373,3 +373,48 @@ def test_a_hung_rig_does_not_hang_the_host(tmp_path: Path) -> None:
             os.kill(rig.process.pid, signal.SIGCONT)
     assert status == 3, out
     assert metrics(tmp_path / "host")["safety_state"] != "ok"
+
+
+# -- the realtime: section on the rig's loop --------------------------------------------------------
+def test_the_rig_applies_the_realtime_section_to_its_loop_and_undoes_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gc
+
+    from teleop import rig as rig_module
+
+    seen: list[tuple[set[int], int]] = []
+    run = rig_module.Rig.run
+
+    def run_and_look(self: rig_module.Rig) -> rig_module.RigResult:
+        seen.append((os.sched_getaffinity(0), gc.get_freeze_count()))
+        return run(self)
+
+    monkeypatch.setattr(rig_module.Rig, "run", run_and_look)
+    before = os.sched_getaffinity(0)
+    cpu = min(before)
+    lines: list[str] = []
+    result = rig_module.run_rig(RIG_CONFIG, [f"buses.can0.channel=ws://127.0.0.1:{free_port()}/",
+                                             f"realtime.cpu_affinity=[{cpu}]"],
+                                wait_for_host_s=0.2, say=lines.append)
+    assert result.stopped_by == "no host came within 0.2 s"
+    (affinity, frozen), = seen
+    assert affinity == {cpu} and frozen > 0  # in the loop: pinned, what was built frozen
+    assert os.sched_getaffinity(0) == before and gc.get_freeze_count() == 0  # and after it, as before
+
+
+def test_the_rig_refused_a_realtime_option_exits_2_naming_it(monkeypatch: pytest.MonkeyPatch,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from teleop.cli import main
+
+    def refuse(pid: int, policy: int, param: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    port = free_port()
+    status = main(["rig", RIG_CONFIG, *channel_set(port), "--wait-for-host", "5",
+                   "--set", "realtime.scheduler=fifo", "--set", "realtime.priority=80"])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert "realtime.scheduler" in err and "SCHED_FIFO at priority 80 is not permitted" in err
+    assert "Traceback" not in err
+    with socket.socket() as again:  # the rig closed what it had opened: its port is free again
+        again.bind(("127.0.0.1", port))
