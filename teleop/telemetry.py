@@ -102,9 +102,9 @@ class TelemetryWriter:
                 self._queue.put((rows, block))
 
     def _new_buffer(self) -> np.ndarray:
-        # not bytearray(n): that zeroes the block (2 MB of the default columns) at once, faulting in
-        # every page, 1.4 ms of the cycle that hands a block over (a late cycle every 4 s at 1 kHz);
-        # np.empty leaves the pages to fault in one at a time as rows are packed, microseconds each
+        # not bytearray(n): that zeroes the whole block at once (0.7 MB of sim_mva's 22 columns),
+        # faulting its pages in, 1-2 ms here of the cycle that hands a block over (a late cycle
+        # every 4 s at 1 kHz); np.empty leaves them to fault in one at a time as rows are packed
         return np.empty(self._block_bytes, dtype=np.uint8)
 
     def close(self) -> None:
