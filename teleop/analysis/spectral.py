@@ -268,8 +268,14 @@ def _zoom_dft(rows: np.ndarray, nfft: int, first_bin: int, bins: int, offset: in
     size = 1 << int(math.ceil(math.log2(n + bins - 1))) if n + bins > 2 else 2
     i = np.arange(n, dtype=np.int64)
     k = np.arange(bins, dtype=np.int64)
-    a = rows * _chirp(2 * first_bin * (offset + i) + i * i, nfft, -1.0)
-    out = np.fft.ifft(np.fft.fft(a, size, axis=1) * _chirp_kernel(nfft, bins, size), axis=1)[:, :bins]
+    chirp = _chirp(2 * first_bin * (offset + i) + i * i, nfft, -1.0)
+    kernel = _chirp_kernel(nfft, bins, size)
+    # a row at a time: the transforms of all the rows at once held several arrays of rows x size
+    # complex numbers together, 50 MB for a 19 s firm contact at 10 kHz, the largest part of a
+    # long run's peak memory
+    out = np.empty((rows.shape[0], bins), dtype=np.complex128)
+    for r, row in enumerate(rows):
+        out[r] = np.fft.ifft(np.fft.fft(row * chirp, size) * kernel)[:bins]
     return out * _chirp(2 * k * offset + k * k, nfft, -1.0)
 
 

@@ -341,8 +341,11 @@ class MetricsAccumulator:
         run = self._best
         if self._heart_ahead is None or run is None:
             return
-        # the run's rows joined once, and kept so (not a second copy beside their parts)
-        whole = self._best_window(self.window_columns)
+        # the run's rows joined once, and kept so (not a second copy beside their parts), a column
+        # at a time, each column's parts let go as it is joined: joined all at once, the parts and
+        # the whole were held together, twice the window (11 MB for a 19 s contact at 10 kHz)
+        parts = self._best_rows
+        whole = {name: np.concatenate([part.pop(name) for part in parts]) for name in self.window_columns}
         self._best_rows = [whole]
         columns = self._window_columns(self._heart_name())
         window = {name: whole[name] for name in columns}
