@@ -13,9 +13,9 @@ import pytest
 
 from drivers import DeviceState
 from teleop import analysis
+from teleop import service as service_module
 from teleop.config import load_config
 from teleop.loop import CHECKPOINT_EVERY, ControlLoop
-from teleop import service as service_module
 from teleop.service import Service
 
 ROOT = Path(__file__).resolve().parents[1]
