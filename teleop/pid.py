@@ -36,7 +36,6 @@ class PID:
     def step_rate(self, error: float, error_rate: float) -> float:
         """One period with the error's rate given (reference velocity less measured velocity), for ``kd``."""
         dt = self.dt_s
-        derivative = error_rate
         self._last_error = error
         previous = self.integral
         integral = previous + error * dt
@@ -45,7 +44,7 @@ class PID:
             integral = limit_i
         elif integral < -limit_i:
             integral = -limit_i
-        out = self.kp * error + self.ki * integral + self.kd * derivative
+        out = self.kp * error + self.ki * integral + self.kd * error_rate
         limit = self.output_limit
         if out > limit:
             self.saturated = True

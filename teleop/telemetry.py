@@ -155,19 +155,20 @@ class TelemetryWriter:
         """On the writer's thread, before the loop: a row written as a block is, to the scratch file
         only. polars' first write does once-only work holding the GIL (1.4 ms, while the loop waited
         for it at the first block) and starts its pools' threads, which inherit this one's nice."""
-        row = np.zeros((self._width, 1))
-        pl.DataFrame(row, schema=self.columns, orient="col").write_csv(
-            self._part_path, include_header=False, float_precision=None, null_value="NaN")
+        self._format_to_part(np.zeros((1, self._width)))
 
     def _write_block(self, rows: int, data: np.ndarray) -> None:
         """The writer thread's work on one block (``rows`` rows of doubles)."""
-        block = np.frombuffer(data, dtype=np.float64).reshape(rows, self._width)
+        self._format_to_part(np.frombuffer(data, dtype=np.float64).reshape(rows, self._width))
+        _append_file(self._part_path, self._file)
+
+    def _format_to_part(self, block: np.ndarray) -> None:
+        """``block``'s rows, formatted by polars into the scratch file (replacing what it held)."""
         # from columns, not rows: polars takes a row-major array apart holding the GIL, 3 ms a block
         # that the control loop waited for (a late cycle at every block on the wall clock); a
         # column-major copy is taken in a tenth of that
         frame = pl.DataFrame(np.ascontiguousarray(block.T), schema=self.columns, orient="col")
         frame.write_csv(self._part_path, include_header=False, float_precision=None, null_value="NaN")
-        _append_file(self._part_path, self._file)
 
     def _finish(self) -> None:
         self._file.close()
