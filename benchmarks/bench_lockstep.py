@@ -32,7 +32,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from teleop.config import load_config
+from teleop.config import ConfigError, load_config
 from teleop.native import compiled_modules
 from teleop.service import Service
 
@@ -260,4 +260,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ConfigError as exc:  # the user's configuration: its message and exit 2, as teleop run says it
+        print(exc, file=sys.stderr)
+        sys.exit(2)

@@ -51,7 +51,7 @@ import numpy as np
 from bench_lockstep import subscribed_live  # this folder: the benchmark's live client
 from teleop import loop as loop_module
 from teleop.cli import _progress_bar
-from teleop.config import load_config
+from teleop.config import ConfigError, load_config
 from teleop.loop import MARKS, PARTS
 from teleop.service import Service
 
@@ -143,20 +143,22 @@ def main() -> None:
     before, load_before = machine_stalls(period, BARE_LOOP_S), os.getloadavg()
     collections: list[float] = []  # when the cyclic garbage collector started a pass
     gc.callbacks.append(lambda phase, info: collections.append(time.perf_counter()) if phase == "start" else None)
-    service = Service(loaded)
+    service = Service(loaded, source=args.config)
     service.profile = [0.0] * (MARKS * cycles)
     rig = start_rig(args.config, args.overrides) if args.rig else None
-    with tempfile.TemporaryDirectory() as tmp, service, (
-            subscribed_live(service) if args.live else contextlib.nullcontext()) as publisher:
-        switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw
-        progress = _progress_bar(loaded.run.name) if args.progress else None
-        telemetry = Path(tmp) / f"telemetry.{loaded.run.telemetry.format}"
-        result = service.run(None if args.no_telemetry else telemetry, progress, publisher)
-        if progress is not None:
-            progress.close()
-        switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - switches
-    gc.callbacks.clear()
-    rig_summary = finish_rig(rig) if rig is not None else None
+    try:
+        with tempfile.TemporaryDirectory() as tmp, service, (
+                subscribed_live(service) if args.live else contextlib.nullcontext()) as publisher:
+            switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw
+            progress = _progress_bar(loaded.run.name) if args.progress else None
+            telemetry = Path(tmp) / f"telemetry.{loaded.run.telemetry.format}"
+            result = service.run(None if args.no_telemetry else telemetry, progress, publisher)
+            if progress is not None:
+                progress.close()
+            switches = resource.getrusage(resource.RUSAGE_SELF).ru_nivcsw - switches
+    finally:  # a run that failed (a realtime option refused) still ends the rig, by its pid
+        gc.callbacks.clear()
+        rig_summary = finish_rig(rig) if rig is not None else None
     marks = np.array(service.profile[:MARKS * result.cycles]).reshape(result.cycles, MARKS)
     in_loop = sum(1 for t in collections if marks[0, 0] <= t <= marks[-1, -2])
     after, load_after = machine_stalls(period, BARE_LOOP_S), os.getloadavg()
@@ -197,4 +199,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ConfigError as exc:  # the user's configuration: its message and exit 2, as teleop run says it
+        print(exc, file=sys.stderr)
+        sys.exit(2)
