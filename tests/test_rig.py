@@ -151,13 +151,18 @@ def test_scenario_1_across_processes_is_the_lockstep_runs(tmp_path: Path) -> Non
                               check=False, cwd=ROOT, capture_output=True, text=True, timeout=BOUND_S)
     assert lockstep.returncode == 0, lockstep.stdout + lockstep.stderr
     across, alone = metrics(tmp_path / "host"), metrics(tmp_path / "lockstep")
+    summary = next(line for line in rig.lines if line.startswith("teleop rig: stopped"))
+    # The rig's world does not wait for a host that falls behind (as a heart would not): cycles the
+    # host misses on a loaded machine put the world ahead of the host's clock, and the contact
+    # earlier in the host's time. On a quiet machine the lead is a few ms; loaded by two CPU hogs it
+    # was 1.35 s (the host 10 % of its deadlines missed), and the firm contact 0.3 s longer.
+    world_lead_s = float(re.search(r"after ([\d.]+) s of world time", summary).group(1)) - SCENARIO_S
     assert across["contact_episodes"] >= 1 and across["firm_contact_s"] > 2.0
-    assert abs(across["firm_contact_s"] - alone["firm_contact_s"]) < 0.1
+    assert abs(across["firm_contact_s"] - alone["firm_contact_s"]) < 0.1 + max(0.0, world_lead_s), world_lead_s
     assert across["hfcs_ratio"] == pytest.approx(alone["hfcs_ratio"], abs=0.03)
     assert across["force_mae_n"] == pytest.approx(alone["force_mae_n"], abs=0.03)
     assert across["max_fh_n"] < 2.0 * alone["max_fh_n"]
 
-    summary = next(line for line in rig.lines if line.startswith("teleop rig: stopped"))
     assert "the host has gone" in summary
     from_host, from_nodes = map(int, re.search(r"\((\d+) from the host, (\d+) from the nodes\)", summary).groups())
     cycles = round(SCENARIO_S * 1000)
